@@ -1,0 +1,40 @@
+# Every target bootstraps what it needs: a fresh machine only needs python3 (>=3.10) and make.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+EXTRAS ?= dev,viz
+# Compiled XLA programs persist across runs (tests, benches, training).
+export JAX_COMPILATION_CACHE_DIR ?= $(HOME)/.cache/jaxrace/jax
+
+comma := ,
+STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
+
+.PHONY: help install test test-all lint bench clean
+
+help:  ## list targets
+	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
+
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q "pip==26.3"
+
+$(VENV)/.installed-%: $(VENV)/bin/python pyproject.toml requirements/constraints.txt
+	$(PY) -m pip install -q -c requirements/constraints.txt -e ".[$(EXTRAS)]"
+	touch $@
+
+install: $(STAMP)  ## create .venv with the pinned dependency set
+
+test: $(STAMP)  ## run the default test suite (fast, small configs)
+	$(PY) -m pytest -n 2 --dist loadfile
+
+test-all: $(STAMP)  ## also run the slow learning checks
+	$(PY) -m pytest -n 2 --dist loadfile -m "slow or not slow"
+
+lint: $(STAMP)  ## ruff
+	$(VENV)/bin/ruff check jaxrace tests experiments
+
+bench: $(STAMP)  ## environment throughput table
+	$(VENV)/bin/jaxrace bench env
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,382 @@
+"""The race environment: track, car, resources and race logic composed into a stateless, gymnax-style env.
+
+    env = RaceEnv(EnvConfig(num_cars=1))
+    params = env.default_params()
+    obs, state = env.reset(key, params)
+    obs, state, reward, done, info = env.step(key, state, action, params)
+
+`EnvConfig` is static and hashable (shapes: cars, track resolution, frame size, resource mode); `EnvParams` is
+a pytree of traced numbers, so changing a rate, the friction or the pit time never recompiles. Per-car arrays
+have a leading axis of `num_cars`; an action is (num_cars, 4) = steer [-1, 1], throttle [0, 1], brake [0, 1],
+box (>= 0.5 asks for a pit stop). `done` is for the whole environment: every car is out (finished, crashed,
+stalled) or the time limit is reached; `info` keeps terminated and truncated apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxrace.sim import contact, resources
+from jaxrace.sim import track as tracks
+from jaxrace.sim.car import CarParams, CarState, init_car, step_car
+from jaxrace.sim.race import RaceParams, RaceState, advance, init_race, positions
+from jaxrace.sim.resources import ResourceParams, Resources
+from jaxrace.sim.track import Track, TrackConfig
+
+ACTION_SIZE = 4
+ACTION_NAMES = ("steer", "throttle", "brake", "box")
+SPEED_SCALE = 50.0  # m/s, normalises the speed feature
+CURVATURE_SCALE = 20.0  # m, normalises curvature features (1/m)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Static settings: everything that fixes an array shape or a branch of the computation."""
+
+    num_cars: int = 1
+    track: TrackConfig = field(default_factory=TrackConfig)
+    resource_mode: str = "physical"  # or "paper"
+    lookahead: tuple = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0, 80.0, 100.0)  # m, curvature probes ahead
+    car_radius: float = 1.4  # m, contact disc
+
+    def __post_init__(self):
+        if not isinstance(self.num_cars, int) or self.num_cars < 1:
+            raise ValueError(f"EnvConfig.num_cars must be an integer >= 1, got {self.num_cars!r}")
+        if self.resource_mode not in resources.MODES:
+            raise ValueError(f"EnvConfig.resource_mode must be one of {resources.MODES}, got {self.resource_mode!r}")
+        if not self.car_radius > 0:
+            raise ValueError(f"EnvConfig.car_radius must be > 0, got {self.car_radius}")
+        object.__setattr__(self, "lookahead", tuple(float(d) for d in self.lookahead))
+
+
+@struct.dataclass
+class EnvParams:
+    car: CarParams = CarParams()
+    resources: ResourceParams = ResourceParams()
+    race: RaceParams = RaceParams()
+    tracks: Track | None = None  # optional pool (leading axis) to draw from at reset, instead of generating
+
+
+@struct.dataclass
+class EnvState:
+    track: Track
+    track_id: jax.Array  # () index into the pool (0 when generated)
+    car: CarState
+    res: Resources
+    race: RaceState
+    step: jax.Array  # () int
+
+
+@struct.dataclass
+class Observation:
+    features: jax.Array  # (C, F) float32, track-relative (see feature_names)
+    frame: jax.Array | None = None  # (C, H, W, 3) uint8, when the renderer is on
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Validation of traced parameters (on concrete values, before anything is traced)
+
+_POSITIVE = {
+    "car": ("wheelbase", "max_steer", "mass", "max_power", "max_drive_force", "max_brake_force", "mu", "top_speed"),
+    "resources": ("cliff_width",),
+    "race": ("dt", "pit_speed"),
+}
+_NON_NEGATIVE = {
+    "car": ("drag", "rolling", "grass_grip", "grass_rolling"),
+    "resources": (
+        "fuel_mass", "fuel_per_mj", "idle_burn", "wear_per_mj", "slide_wear", "grip_fade", "cliff_drop",
+        "paper_fuel_rate_lo", "paper_fuel_rate_hi", "paper_tire_rate_lo", "paper_tire_rate_hi",
+    ),
+    "race": (
+        "pit_time", "decision_distance", "off_track_limit", "stall_speed", "grid_spacing", "progress_reward",
+        "time_cost", "off_track_cost", "crash_cost",
+    ),
+}
+
+
+def _concrete(x):
+    return not isinstance(x, jax.core.Tracer)
+
+
+def validate_params(params: EnvParams) -> EnvParams:
+    """Raise ValueError naming the first invalid field. Traced values are skipped (they were checked earlier)."""
+
+    def value(group, name):
+        v = getattr(getattr(params, group), name)
+        if not _concrete(v):
+            return None
+        arr = np.asarray(v)
+        if not bool(np.all(np.isfinite(arr))):
+            raise ValueError(f"EnvParams.{group}.{name} must be finite, got {v!r}")
+        return arr
+
+    for group, names in _POSITIVE.items():
+        for name in names:
+            v = value(group, name)
+            if v is not None and not bool(np.all(v > 0)):
+                raise ValueError(f"EnvParams.{group}.{name} must be > 0, got {v!r}")
+    for group, names in _NON_NEGATIVE.items():
+        for name in names:
+            v = value(group, name)
+            if v is not None and not bool(np.all(v >= 0)):
+                raise ValueError(f"EnvParams.{group}.{name} must be >= 0, got {v!r}")
+    for name in ("num_laps", "max_steps"):
+        v = value("race", name)
+        if v is not None and not bool(np.all(v >= 1)):
+            raise ValueError(f"EnvParams.race.{name} must be >= 1, got {v!r}")
+    for lo, hi in (("paper_fuel_rate_lo", "paper_fuel_rate_hi"), ("paper_tire_rate_lo", "paper_tire_rate_hi")):
+        a, b = value("resources", lo), value("resources", hi)
+        if a is not None and b is not None and not bool(np.all(a <= b)):
+            raise ValueError(f"EnvParams.resources.{lo} must be <= {hi}")
+    v = value("resources", "cliff_at")
+    if v is not None and not bool(np.all((v >= 0) & (v <= 1))):
+        raise ValueError(f"EnvParams.resources.cliff_at must be in [0, 1], got {v!r}")
+    v = value("car", "grass_grip")
+    if v is not None and not bool(np.all(v <= 1)):
+        raise ValueError(f"EnvParams.car.grass_grip must be <= 1, got {v!r}")
+    return params
+
+
+def _all_concrete(tree) -> bool:
+    return all(_concrete(leaf) for leaf in jax.tree_util.tree_leaves(tree))
+
+
+# ---------------------------------------------------------------------------------------------------------
+
+
+class RaceEnv:
+    """Stateless race environment; all methods are pure and jit/vmap friendly."""
+
+    def __init__(self, config: EnvConfig = EnvConfig()):
+        self.config = config
+
+    # -- parameters ------------------------------------------------------------------------------------
+    def default_params(self, **race_overrides) -> EnvParams:
+        params = EnvParams(race=dataclasses.replace(RaceParams(), **race_overrides))
+        return validate_params(params)
+
+    def with_track_pool(self, params: EnvParams, key, size: int) -> EnvParams:
+        """Params whose resets draw from `size` pre-generated tracks (cheap resets inside training)."""
+        return params.replace(tracks=jax.jit(tracks.generate_pool, static_argnums=(1, 2))(key, size, self.config.track))
+
+    # -- spaces ----------------------------------------------------------------------------------------
+    @property
+    def num_cars(self) -> int:
+        return self.config.num_cars
+
+    def feature_names(self) -> tuple:
+        look = tuple(f"curvature_{d:g}m" for d in self.config.lookahead)
+        return (
+            "speed", "lateral", "heading_sin", "heading_cos", *look, "fuel", "tire", "grip", "on_grass",
+            "in_pit_section", "box_pending", "in_pit_lane", "to_pit_box", "lap_fraction", "laps_left", "steer",
+        )
+
+    @property
+    def num_features(self) -> int:
+        return len(self.feature_names())
+
+    # -- reset -----------------------------------------------------------------------------------------
+    def reset(self, key, params: EnvParams):
+        if _all_concrete(params):
+            validate_params(params)
+        k_track, k_res = jax.random.split(key)
+        if params.tracks is None:
+            track = tracks.generate(k_track, self.config.track)
+            track_id = jnp.zeros((), jnp.int32)
+        else:
+            pool_size = params.tracks.length.shape[0]
+            track_id = jax.random.randint(k_track, (), 0, pool_size)
+            track = jax.tree_util.tree_map(lambda x: x[track_id], params.tracks)
+        return self.reset_on_track(k_res, track, params, track_id)
+
+    def reset_on_track(self, key, track: Track, params: EnvParams, track_id=None):
+        """Start a race on a given track: the grid behind the line, full tanks, fresh tires."""
+        n = self.config.num_cars
+        slot = jnp.arange(n, dtype=jnp.float32)
+        behind = slot * params.race.grid_spacing
+        xy_line, heading, _ = tracks.point_at(track, -behind)
+        side = jnp.where(jnp.arange(n) % 2 == 0, 1.0, -1.0) * (track.half_width[0] / 3.0) * (n > 1)
+        normal = jnp.stack([-jnp.sin(heading), jnp.cos(heading)], axis=-1)
+        xy = xy_line + side[:, None] * normal
+        car = init_car(xy[:, 0], xy[:, 1], heading)
+        s, lateral, index, seg_heading = jax.vmap(tracks.project, (None, 0))(track, xy)
+        race = init_race(-behind, s, lateral, _wrap(heading - seg_heading), index)
+        state = EnvState(
+            track=track,
+            track_id=jnp.zeros((), jnp.int32) if track_id is None else track_id,
+            car=car,
+            res=resources.init_resources(key, n, params.resources),
+            race=race,
+            step=jnp.zeros((), jnp.int32),
+        )
+        return self.observe(state, params), state
+
+    # -- step ------------------------------------------------------------------------------------------
+    def _check_action(self, action):
+        action = jnp.asarray(action)
+        n = self.config.num_cars
+        if action.shape == (ACTION_SIZE,) and n == 1:
+            action = action[None]
+        if action.shape != (n, ACTION_SIZE):
+            raise ValueError(
+                f"action must have shape ({n}, {ACTION_SIZE}) = (num_cars, [steer, throttle, brake, box]), "
+                f"got {tuple(action.shape)}"
+            )
+        if not jnp.issubdtype(action.dtype, jnp.floating):
+            action = action.astype(jnp.float32)
+        return action
+
+    def step(self, key, state: EnvState, action, params: EnvParams):
+        action = self._check_action(action)
+        cfg, track, race = self.config, state.track, state.race
+        finite = jnp.isfinite(action)
+        invalid_action = ~jnp.all(finite, axis=-1)
+        action = jnp.where(finite, action, 0.0)
+        steer = jnp.clip(action[:, 0], -1.0, 1.0)
+        throttle = jnp.clip(action[:, 1], 0.0, 1.0)
+        brake = jnp.clip(action[:, 2], 0.0, 1.0)
+        box_request = action[:, 3] >= 0.5
+
+        active = ~(race.finished | race.crashed | race.stalled)
+        on_grass = jnp.abs(race.lateral) > track.half_width[race.index]
+        surface = jnp.where(on_grass, params.car.grass_grip, track.friction[race.index])
+        tyre_grip, mass, drive_enabled = resources.car_effects(state.res, cfg.resource_mode, params.car.mass, params.resources)
+        car, tele = step_car(
+            state.car,
+            steer,
+            throttle,
+            brake,
+            grip=params.car.mu * tyre_grip * surface,
+            mass=mass,
+            drive_enabled=drive_enabled,
+            on_grass=on_grass,
+            params=params.car,
+            dt=params.race.dt,
+        )
+        # Cars that are out stay where they are (and become ghosts for contact).
+        frozen = state.car.replace(speed=jnp.zeros_like(state.car.speed), slide=jnp.zeros_like(state.car.slide))
+        car = _tree_where(active, car, frozen)
+        car = car.replace(speed=jnp.where(race.in_pit_lane, jnp.minimum(car.speed, params.race.pit_speed), car.speed))
+
+        xy = jnp.stack([car.x, car.y], axis=-1)
+        xy, touched = contact.separate_cars(xy, active, cfg.car_radius)
+        xy, hit = contact.push_out_of_obstacles(xy, track.obstacles, cfg.car_radius)
+        hit = hit & active
+        speed = car.speed * jnp.where(touched, 0.97, 1.0) * jnp.where(hit, 0.5, 1.0)
+        car = car.replace(x=xy[:, 0], y=xy[:, 1], speed=speed)
+
+        s, lateral, index, seg_heading = jax.vmap(tracks.project, (None, 0))(track, xy)
+        res = resources.deplete(
+            state.res, cfg.resource_mode, tele.drive_power, tele.tyre_power, car.slide, params.race.dt, params.resources
+        )
+        res = _tree_where(active, res, state.res)
+        fuel_empty = (res.fuel <= 0.0) if cfg.resource_mode == "physical" else jnp.zeros_like(active)
+        race, ev = advance(
+            race,
+            track,
+            s_new=s,
+            lateral=lateral,
+            heading_error=_wrap(car.yaw - seg_heading),
+            index=index,
+            speed_before=state.car.speed,
+            speed_after=car.speed,
+            box_request=box_request,
+            active=active,
+            fuel_empty=fuel_empty,
+            params=params.race,
+        )
+        res = resources.refill(res, ev["pit_served"])
+        car = car.replace(speed=jnp.where(ev["pit_served"], jnp.minimum(car.speed, params.race.pit_speed), car.speed))
+
+        rp = params.race
+        off_track = (jnp.abs(lateral) > track.half_width[index]) & active
+        reward = (
+            rp.progress_reward * ev["progress_delta"]
+            - rp.time_cost * ev["clock_delta"]
+            - rp.off_track_cost * rp.dt * off_track
+            - rp.crash_cost * ev["crashed_now"]
+        )
+        out = race.finished | race.crashed | race.stalled
+        terminated = jnp.all(out)
+        step = state.step + 1
+        truncated = (step >= rp.max_steps) & ~terminated
+        new_state = state.replace(car=car, res=res, race=race, step=step)
+        info = {
+            "lap": race.laps_done,
+            "lap_time": race.last_lap_time,
+            "lap_completed": ev["lap_completed"],
+            "race_time": race.race_time,
+            "fuel": res.fuel,
+            "tire": res.tire,
+            "pit_stops": race.pit_stops,
+            "pit_served": ev["pit_served"],
+            "box_pending": race.box_pending,
+            "decision_point": ev["decision_point"],
+            "off_track": off_track,
+            "shortcut": ev["shortcut"],
+            "speed": car.speed,
+            "progress": race.progress,
+            "position": positions(race),
+            "finished": race.finished,
+            "crashed": race.crashed,
+            "stalled": race.stalled,
+            "car_terminated": out,
+            "terminated": terminated,
+            "truncated": truncated,
+            "invalid_action": invalid_action,
+            "contact": touched | hit,
+        }
+        return self.observe(new_state, params), new_state, reward, terminated | truncated, info
+
+    # -- observation -----------------------------------------------------------------------------------
+    def observe(self, state: EnvState, params: EnvParams) -> Observation:
+        track, race, res, car = state.track, state.race, state.res, state.car
+        half_width = track.half_width[race.index]
+        look = jnp.asarray(self.config.lookahead)
+        curv = tracks.curvature_at(track, race.s[:, None] + look[None, :]) * CURVATURE_SCALE
+        if self.config.resource_mode == "physical":
+            grip = resources.grip_factor(res.tire, params.resources)
+        else:
+            grip = jnp.ones_like(res.tire)
+        num_laps = jnp.asarray(params.race.num_laps, jnp.float32)
+        features = jnp.concatenate(
+            [
+                jnp.stack([car.speed / SPEED_SCALE, race.lateral / half_width, jnp.sin(race.heading_error),
+                           jnp.cos(race.heading_error)], axis=-1),
+                curv,
+                jnp.stack(
+                    [
+                        res.fuel,
+                        res.tire,
+                        grip,
+                        (jnp.abs(race.lateral) > half_width).astype(jnp.float32),
+                        ((race.s >= track.pit_start) & (race.s <= track.pit_end)).astype(jnp.float32),
+                        race.box_pending.astype(jnp.float32),
+                        race.in_pit_lane.astype(jnp.float32),
+                        jnp.mod(track.pit_box - race.s, track.length) / track.length,
+                        jnp.mod(race.progress, track.length) / track.length,
+                        (num_laps - race.laps_done) / num_laps,
+                        car.steer / jnp.maximum(params.car.max_steer, 1e-6),
+                    ],
+                    axis=-1,
+                ),
+            ],
+            axis=-1,
+        ).astype(jnp.float32)
+        return Observation(features=features)
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _tree_where(mask, a, b):
+    """Per-car select between two pytrees whose leaves have a leading car axis."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)

@@ -1,0 +1,81 @@
+"""A scripted expert driver: pure pursuit on the centreline with a forward-backward speed profile.
+
+Used by tests, calibration, GIFs and as a baseline. The speed profile is the classic three-pass construction:
+the cornering limit sqrt(mu g / |k|) at each point, then a forward pass capping speed by what the engine and the
+friction circle left over can add, then a backward pass capping it by what the brakes can take off, both
+around the closed lap twice so the start is consistent with the end.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxrace.sim import resources
+from jaxrace.sim import track as tracks
+from jaxrace.sim.car import GRAVITY
+
+
+def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: float = 0.92):
+    """Speed (m/s) the expert aims for at each centreline point, with fresh tires and a full tank."""
+    car, res = params.car, params.resources
+    n = track.num_points
+    ds = track.length / n
+    mass = car.mass + res.fuel_mass
+    grip = car.mu * mu_scale * margin * track.friction * GRAVITY
+    kappa = jnp.abs(track.curvature)
+    v_corner = jnp.minimum(jnp.sqrt(grip / jnp.maximum(kappa, 1e-6)), car.top_speed)
+
+    def room(v, i):
+        lat = v**2 * kappa[i]
+        return jnp.sqrt(jnp.maximum(grip[i] ** 2 - lat**2, 0.0))
+
+    def forward(v, i):
+        drive = jnp.minimum(car.max_drive_force, car.max_power / jnp.maximum(v, 1.0)) / mass
+        acc = jnp.minimum(drive, room(v, i)) - car.drag * v**2 / mass
+        v_next = jnp.minimum(jnp.sqrt(jnp.maximum(v**2 + 2 * acc * ds, 0.0)), v_corner[(i + 1) % n])
+        return v_next, v_next
+
+    def backward(v_next, i):
+        dec = jnp.minimum(car.max_brake_force / mass, room(v_next, i)) + car.drag * v_next**2 / mass
+        v_here = jnp.minimum(jnp.sqrt(v_next**2 + 2 * dec * ds), v_fb[i])
+        return v_here, v_here
+
+    idx = jnp.arange(2 * n) % n
+    _, fwd = jax.lax.scan(forward, v_corner[0] * 0.0, idx)
+    fwd = jnp.roll(fwd[n:], 1)  # fwd[k] is the speed at point k+1
+    v_fb = jnp.minimum(fwd, v_corner)
+    _, bwd = jax.lax.scan(backward, v_fb[0], idx[::-1])
+    bwd = bwd[::-1][:n]
+    return jnp.minimum(v_fb, bwd)
+
+
+def expert_action(state, params, profile, box=None, pace: float = 1.0):
+    """(C, 4) actions for every car from the expert: steer, throttle, brake, box."""
+    track, car, race = state.track, state.car, state.race
+    v = car.speed
+    look = jnp.clip(0.4 * v, 6.0, 22.0)
+    target, _, _ = tracks.point_at(track, race.s + look)
+    dx, dy = target[:, 0] - car.x, target[:, 1] - car.y
+    alpha = jnp.arctan2(dy, dx) - car.yaw
+    alpha = (alpha + jnp.pi) % (2 * jnp.pi) - jnp.pi
+    delta = jnp.arctan2(2.0 * params.car.wheelbase * jnp.sin(alpha), look)
+    steer = jnp.clip(delta / params.car.max_steer, -1.0, 1.0)
+
+    grip = resources.grip_factor(state.res.tire, params.resources)
+    n = track.num_points
+    i_ahead = (jnp.floor(jnp.mod(race.s + 0.25 * v + 2.0, track.length) / track.length * n).astype(jnp.int32)) % n
+    v_target = profile[i_ahead] * jnp.sqrt(grip) * pace
+    slow_for_pit = race.in_pit_lane | (race.box_pending & _near_pit(track, race.s))
+    v_target = jnp.where(slow_for_pit, jnp.minimum(v_target, params.race.pit_speed), v_target)
+    err = v_target - v
+    throttle = jnp.clip(err / 2.0, 0.0, 1.0)
+    brake = jnp.clip(-err / 3.0, 0.0, 1.0)
+    box = jnp.zeros_like(v) if box is None else jnp.broadcast_to(jnp.asarray(box, v.dtype), v.shape)
+    return jnp.stack([steer, throttle, brake, box], axis=-1)
+
+
+def _near_pit(track, s):
+    """Within braking distance of the pit section entry (the expert slows to pit speed before the lane)."""
+    to_entry = jnp.mod(track.pit_start - s, track.length)
+    return to_entry < 60.0
