@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-CONTACT_SWEEPS = 4
+CONTACT_SWEEPS = 8
 
 
 def separate_cars(xy, active, radius, sweeps: int = CONTACT_SWEEPS):
@@ -24,7 +24,7 @@ def separate_cars(xy, active, radius, sweeps: int = CONTACT_SWEEPS):
         diff = xy[:, None, :] - xy[None, :, :] + (tie[:, None, :] - tie[None, :, :])
         dist = jnp.sqrt(jnp.sum(diff**2, axis=-1) + 1e-12)
         # Push a little further than needed so the result clears the threshold after rounding.
-        overlap = jnp.where(both, jnp.maximum(2.0 * radius * 1.001 - dist, 0.0), 0.0)
+        overlap = jnp.where(both, jnp.maximum(2.0 * radius * 1.01 - dist, 0.0), 0.0)
         touched = touched | jnp.any(overlap > 0, axis=1)
         push = 0.5 * jnp.sum((overlap / dist)[..., None] * diff, axis=1)
         xy = xy + jnp.where(active[:, None], push, 0.0)

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxrace.sim import contact, resources
+from jaxrace.sim import contact, render, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.car import CarParams, CarState, init_car, step_car
 from jaxrace.sim.race import RaceParams, RaceState, advance, init_race, positions
@@ -45,6 +45,11 @@ class EnvConfig:
     resource_mode: str = "physical"  # or "paper"
     lookahead: tuple = (5.0, 10.0, 20.0, 30.0, 45.0, 60.0, 80.0, 100.0)  # m, curvature probes ahead
     car_radius: float = 1.4  # m, contact disc
+    # Camera frames in the observation (see jaxrace.sim.render). 0 = features only; 64 = the driver's view.
+    frame_size: int = 0
+    view_metres: float = 48.0  # width of the view (zoom)
+    hud: bool = True  # HUD strip: fuel, tire, speed, steering, box requested, driving backwards
+    texture_size: int = 1024  # texels per side of each track's pre-rasterised map
 
     def __post_init__(self):
         if not isinstance(self.num_cars, int) or self.num_cars < 1:
@@ -54,6 +59,14 @@ class EnvConfig:
         if not self.car_radius > 0:
             raise ValueError(f"EnvConfig.car_radius must be > 0, got {self.car_radius}")
         object.__setattr__(self, "lookahead", tuple(float(d) for d in self.lookahead))
+        if not isinstance(self.frame_size, int) or self.frame_size < 0:
+            raise ValueError(f"EnvConfig.frame_size must be an integer >= 0 (0 = no frames), got {self.frame_size!r}")
+        if self.frame_size:
+            self.render_config  # validates the rendering fields
+
+    @property
+    def render_config(self) -> render.RenderConfig:
+        return render.RenderConfig(self.frame_size, self.view_metres, self.hud, self.texture_size)
 
 
 @struct.dataclass
@@ -62,6 +75,9 @@ class EnvParams:
     resources: ResourceParams = ResourceParams()
     race: RaceParams = RaceParams()
     tracks: Track | None = None  # optional pool (leading axis) to draw from at reset, instead of generating
+    # Pre-rasterised maps aligned with `tracks` (when frames are on): frames gather from them by track_id, so
+    # no per-env copy of a map is ever made or carried in the state.
+    textures: render.TrackTexture | None = None
 
 
 @struct.dataclass
@@ -72,6 +88,8 @@ class EnvState:
     res: Resources
     race: RaceState
     step: jax.Array  # () int
+    # The track's map when frames are on and it is not in a pool (generated tracks, reset_on_track).
+    texture: render.TrackTexture | None = None
 
 
 @struct.dataclass
@@ -164,7 +182,12 @@ class RaceEnv:
 
     def with_track_pool(self, params: EnvParams, key, size: int) -> EnvParams:
         """Params whose resets draw from `size` pre-generated tracks (cheap resets inside training)."""
-        return params.replace(tracks=jax.jit(tracks.generate_pool, static_argnums=(1, 2))(key, size, self.config.track))
+        pool = jax.jit(tracks.generate_pool, static_argnums=(1, 2))(key, size, self.config.track)
+        textures = None
+        if self.config.frame_size:
+            build = jax.jit(render.build_textures, static_argnums=(1, 2))
+            textures = build(pool, self.config.track, self.config.render_config)
+        return params.replace(tracks=pool, textures=textures)
 
     # -- spaces ----------------------------------------------------------------------------------------
     @property
@@ -208,6 +231,9 @@ class RaceEnv:
         car = init_car(xy[:, 0], xy[:, 1], heading)
         s, lateral, index, seg_heading = jax.vmap(tracks.project, (None, 0))(track, xy)
         race = init_race(-behind, s, lateral, _wrap(heading - seg_heading), index)
+        texture = None
+        if self.config.frame_size and (track_id is None or params.textures is None):
+            texture = render.build_texture(track, self.config.track, self.config.render_config)
         state = EnvState(
             track=track,
             track_id=jnp.zeros((), jnp.int32) if track_id is None else track_id,
@@ -215,6 +241,7 @@ class RaceEnv:
             res=resources.init_resources(key, n, params.resources),
             race=race,
             step=jnp.zeros((), jnp.int32),
+            texture=texture,
         )
         return self.observe(state, params), state
 
@@ -370,7 +397,30 @@ class RaceEnv:
             ],
             axis=-1,
         ).astype(jnp.float32)
-        return Observation(features=features)
+        frame = self.render(state, params) if self.config.frame_size else None
+        return Observation(features=features, frame=frame)
+
+    def render(self, state: EnvState, params: EnvParams, config: render.RenderConfig | None = None):
+        """(C, H, W, 3) uint8 camera frames, one per car. `config` may change the view (e.g. a larger one
+        for GIFs) but must keep the env's texture_size, since it samples the same maps."""
+        cfg = self.config.render_config if config is None else config
+        if cfg.texture_size != self.config.texture_size:
+            raise ValueError(f"render config texture_size {cfg.texture_size} != the env's {self.config.texture_size}")
+        car, race, res = state.car, state.race, state.res
+        hud = render.HudValues(
+            fuel=res.fuel,
+            tire=res.tire,
+            speed=car.speed / SPEED_SCALE,
+            steer=car.steer / jnp.maximum(params.car.max_steer, 1e-6),
+            box=race.box_pending,
+            backwards=jnp.cos(race.heading_error) < 0.0,
+        )
+        xy = jnp.stack([car.x, car.y], axis=-1)
+        if state.texture is not None:
+            return render.render_cars(state.texture, xy, car.yaw, hud, self.config.track, cfg)
+        if params.textures is None:
+            raise ValueError("frames need a track map: use RaceEnv.with_track_pool or reset without a pool")
+        return render.render_cars(params.textures, xy, car.yaw, hud, self.config.track, cfg, track_id=state.track_id)
 
 
 def _wrap(a):

@@ -50,8 +50,11 @@ def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: fl
     return jnp.minimum(v_fb, bwd)
 
 
-def expert_action(state, params, profile, box=None, pace: float = 1.0):
-    """(C, 4) actions for every car from the expert: steer, throttle, brake, box."""
+def expert_action(state, params, profile, box=None, pace: float = 1.0, resource_mode: str = "physical"):
+    """(C, 4) actions for every car from the expert: steer, throttle, brake, box.
+
+    Pace scales the target speed; worn tires lower it (in `physical` mode, where wear changes grip).
+    """
     track, car, race = state.track, state.car, state.race
     v = car.speed
     look = jnp.clip(0.4 * v, 6.0, 22.0)
@@ -62,7 +65,7 @@ def expert_action(state, params, profile, box=None, pace: float = 1.0):
     delta = jnp.arctan2(2.0 * params.car.wheelbase * jnp.sin(alpha), look)
     steer = jnp.clip(delta / params.car.max_steer, -1.0, 1.0)
 
-    grip = resources.grip_factor(state.res.tire, params.resources)
+    grip, _, _ = resources.car_effects(state.res, resource_mode, params.car.mass, params.resources)
     n = track.num_points
     i_ahead = (jnp.floor(jnp.mod(race.s + 0.25 * v + 2.0, track.length) / track.length * n).astype(jnp.int32)) % n
     v_target = profile[i_ahead] * jnp.sqrt(grip) * pace

@@ -1,0 +1,100 @@
+"""Measure flying laps in the full environment: lap time, fuel and tire used, at given start levels.
+
+The strategy layer plans over laps; these measurements are what make its plans transfer to the full race.
+A flying lap starts `run_up` metres before the line at the expert's speed there, with the fuel and tire
+levels set; timing runs from the line to the line, interpolated inside the step, in simulated seconds.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxrace.sim import expert
+from jaxrace.sim import track as tracks
+
+RUN_UP = 150.0  # m before the line
+
+
+def _place_before_line(env, track, params, fuel, tire, run_up):
+    _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
+    profile = expert.speed_profile(track, params)
+    xy, heading, idx = tracks.point_at(track, jnp.full((1,), -run_up))
+    speed = profile[idx]
+    car = state.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading, speed=speed)
+    s, lateral, index, _ = jax.vmap(tracks.project, (None, 0))(track, xy)
+    race = state.race.replace(progress=jnp.full((1,), -run_up), s=s, lateral=lateral, index=index)
+    res = state.res.replace(fuel=jnp.full((1,), fuel), tire=jnp.full((1,), tire))
+    return state.replace(car=car, race=race, res=res), profile
+
+
+def flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int = 3000, run_up: float = RUN_UP,
+               resource_mode: str = "physical"):
+    """One flying lap of the expert (car 0). Returns dict of scalars: lap_time, fuel_used, tire_used, completed.
+
+    With `box`, a stop is requested before the lap: its lap time includes the pit lane and the stop.
+    """
+    state, profile = _place_before_line(env, track, params, fuel, tire, run_up)
+
+    def body(state, _):
+        action = expert.expert_action(state, params, profile, box=1.0 if box else 0.0, resource_mode=resource_mode)
+        _, state, _, _, info = env.step(jax.random.PRNGKey(0), state, action, params)
+        return state, (state.race.progress[0], state.race.race_time[0], state.res.fuel[0], state.res.tire[0],
+                       info["pit_served"][0])
+
+    init = (state.race.progress[0], state.race.race_time[0], state.res.fuel[0], state.res.tire[0], False)
+    _, trace = jax.lax.scan(body, state, None, steps)
+    progress, clock, fuel_t, tire_t, served = (jnp.concatenate([jnp.asarray(a)[None], b]) for a, b in zip(init, trace))
+
+    def crossing(mark):
+        k = jnp.argmax(progress >= mark)  # first step at or past the mark
+        frac = (mark - progress[k - 1]) / jnp.maximum(progress[k] - progress[k - 1], 1e-9)
+        return k, clock[k - 1] + frac * (clock[k] - clock[k - 1])
+
+    k0, t0 = crossing(0.0)
+    k1, t1 = crossing(track.length)
+    completed = jnp.any(progress >= track.length)
+    # the resources used in the lap: the refill of a stop is added back
+    refuel = jnp.where(jnp.any(served), 1.0, 0.0)
+    k_stop = jnp.argmax(served)
+    fuel_used = jnp.where(refuel > 0, fuel_t[k0] - fuel_t[k_stop - 1] + 1.0 - fuel_t[k1], fuel_t[k0] - fuel_t[k1])
+    tire_used = jnp.where(refuel > 0, tire_t[k0] - tire_t[k_stop - 1] + 1.0 - tire_t[k1], tire_t[k0] - tire_t[k1])
+    return {
+        "lap_time": jnp.where(completed, t1 - t0, jnp.inf),
+        "fuel_used": fuel_used,
+        "tire_used": tire_used,
+        "completed": completed,
+        "fuel_end": fuel_t[k1],
+        "tire_end": tire_t[k1],
+    }
+
+
+def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: int = 3000):
+    """Flying laps over a (fuel x tire) grid, averaged over the tracks of a pool; plus the pit-lane loss.
+
+    Returns a dict of arrays: lap_time, fuel_used, tire_used (F, W), pit_loss (s a lap with a stop takes
+    beyond the normal lap, not counting the stop itself), lap_length (mean m).
+    """
+    fuel_grid, tire_grid = jnp.asarray(fuel_grid), jnp.asarray(tire_grid)
+
+    def one_track(track):
+        def at(f, w):
+            return flying_lap(env, params, track, f, w, steps=steps)
+
+        grid = jax.vmap(lambda f: jax.vmap(lambda w: at(f, w))(tire_grid))(fuel_grid)
+        stop = flying_lap(env, params, track, 1.0, 1.0, box=True, steps=steps)
+        clean = flying_lap(env, params, track, 1.0, 1.0, steps=steps)
+        return grid, stop["lap_time"] - clean["lap_time"] - params.race.pit_time
+
+    grid, pit_loss = jax.vmap(one_track)(track_pool)
+    return {
+        "fuel_grid": fuel_grid,
+        "tire_grid": tire_grid,
+        "lap_time": grid["lap_time"].mean(0),
+        "fuel_used": grid["fuel_used"].mean(0),
+        "tire_used": grid["tire_used"].mean(0),
+        "completed": grid["completed"].all(0),
+        "pit_loss": pit_loss.mean(),
+        "pit_time": jnp.asarray(params.race.pit_time),
+        "lap_length": track_pool.length.mean(),
+    }
