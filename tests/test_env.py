@@ -152,7 +152,8 @@ def test_cutting_across_the_infield_gives_no_progress():
     xy, heading, _ = point_at(final.track, final.race.s + final.track.length / 3)
     jumped = final.replace(car=final.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading))
     after, (info, _, _) = drive_expert(ENV, PARAMS, jumped, 1)
-    assert bool(np.asarray(info["shortcut"])[0, 0])
+    # the projection follows the road the car left: far off it, the car is out, and nothing is credited
+    assert bool(np.asarray(info["crashed"])[0, 0])
     assert abs(float(after.race.progress[0]) - before) < 3.0
 
 

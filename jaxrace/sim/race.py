@@ -27,7 +27,9 @@ class RaceParams:
     pit_time: float = 15.0  # s added to the race clock per stop
     pit_speed: float = 22.0  # m/s, pit-lane speed limit
     decision_distance: float = 60.0  # m before the pit section where the strategist is asked
-    off_track_limit: float = 15.0  # m beyond the road edge: terminated
+    # m beyond the road edge: terminated. Kept under the track's grass gap so a car can never reach another
+    # part of the road while the projection (a local search) still follows the part it left.
+    off_track_limit: float = 5.0
     stall_speed: float = 0.5  # m/s: an empty tank below this speed has stopped the car
     grid_spacing: float = 8.0  # m between grid slots
     # driver reward

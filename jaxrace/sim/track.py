@@ -256,16 +256,23 @@ def curvature_at(track: Track, s_query):
     return (1 - frac) * track.curvature[i] + frac * track.curvature[(i + 1) % n]
 
 
-def project(track: Track, xy):
+def project(track: Track, xy, near=None, window: int = 6):
     """Project a point onto the centreline.
 
     Returns (s, lateral, index, segment_heading): arc length of the foot point, signed lateral offset (left
-    positive), the nearest point's index and the direction of the segment used. Global nearest-point search:
-    robust at any speed; the race logic decides whether a jump in s is real progress.
+    positive), the nearest point's index and the direction of the segment used. With `near` (the previous
+    step's index) only `window` points either side are searched: a car moves far less than that per step,
+    and it keeps the cost flat in the track resolution. Without it, all points are searched.
     """
     n = track.num_points
-    d2 = jnp.sum((track.xy - xy) ** 2, axis=-1)
-    i = jnp.argmin(d2)
+    if near is None:
+        d2 = jnp.sum((track.xy - xy) ** 2, axis=-1)
+        i = jnp.argmin(d2)
+    else:
+        cand = (near + jnp.arange(-window, window + 1)) % n
+        pts = track.xy[cand]
+        d2 = (pts[:, 0] - xy[0]) ** 2 + (pts[:, 1] - xy[1]) ** 2
+        i = cand[jnp.argmin(d2)]
 
     def on_segment(a_idx):
         b_idx = (a_idx + 1) % n
