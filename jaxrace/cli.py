@@ -45,12 +45,47 @@ def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="throughput benchmarks (printed as a table; --json for one object)")
     bench_sub = p.add_subparsers(dest="target", required=True, metavar="TARGET")
     env = bench_sub.add_parser("env", help="environment steps/s at several batch sizes")
-    env.add_argument("--batches", default="1,64,1024,4096", help="comma-separated batch sizes")
+    env.add_argument("--batches", default="1,64,1024", help="comma-separated batch sizes")
     env.add_argument("--steps", type=positive_int, default=200, help="steps per timed rollout")
     env.add_argument("--repeats", type=positive_int, default=3, help="timed repeats (median reported)")
     env.add_argument("--cars", type=positive_int, default=1, help="cars per environment")
+    env.add_argument("--frame-size", type=positive_int, default=64, help="rendered frame size (pixels per side)")
+    env.add_argument("--devices", type=positive_int, default=2,
+                     help="also time the batch sharded over this many CPU host devices (subprocess); 1 = skip")
+    env.add_argument("--carracing-steps", type=positive_int, default=300, help="CarRacing-v3 steps to time")
+    env.add_argument("--no-carracing", action="store_true", help="skip the gymnasium CarRacing-v3 figure")
     env.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     env.set_defaults(run="jaxrace.bench:run_env_bench")
+
+
+def _add_render(sub) -> None:
+    p = sub.add_parser("render", help="GIF of one lap by the scripted expert (and a PNG map of the track)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="track seed")
+    p.add_argument("--out", default="lap.gif", help="GIF to write")
+    p.add_argument("--map", default=None, help="also write the whole track map to this PNG")
+    p.add_argument("--size", type=positive_int, default=256, help="GIF frame size in pixels")
+    p.add_argument("--view", type=float, default=96.0, help="width of the view in metres")
+    p.add_argument("--texture", type=positive_int, default=2048, help="track map texels per side (power of 2)")
+    p.add_argument("--every", type=positive_int, default=5, help="env steps per GIF frame")
+    p.add_argument("--max-seconds", type=float, default=120.0, help="stop after this much simulated time")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(run="jaxrace.viz:render_command")
+
+
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train a layer (pit: the strategist), export it, report T_total")
+    p.add_argument("layer", choices=["pit"], help="which layer to train (driver and all come later)")
+    p.add_argument("--seeds", type=positive_int, default=8, help="seeds trained at once (vmapped)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="base random seed")
+    p.add_argument("--out", default="runs", help="directory for LAYER.npz + LAYER.json")
+    p.add_argument("--force", action="store_true", help="replace existing files in --out")
+    p.add_argument("--preset", choices=["fast", "paper"], default="fast", help="hyperparameters")
+    p.add_argument("--reward", choices=["race_time", "paper", "paper_prose"], default="race_time",
+                   help="race_time: minus the seconds of each lap; paper: Eq. 5 as printed; "
+                   "paper_prose: Eq. 5 with pit/continue swapped as the paper's text (and seed code) read")
+    p.add_argument("--updates", type=positive_int, default=None, help="override the preset's PPO updates")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(run="jaxrace.train_cli:run_train")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_bench(sub)
+    _add_render(sub)
+    _add_train(sub)
     return parser
 
 

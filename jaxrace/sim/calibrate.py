@@ -69,17 +69,28 @@ def flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int 
     }
 
 
+# Fuel burn is scaled down by this factor while a grid point is measured, and its use scaled back up: the lap
+# then runs at the mass of its start level and never runs dry, so every grid point has a lap time, and
+# running dry is left for the strategy layer to judge (fuel at lap start below the lap's use).
+BURN_SCALE = 1e-3
+
+
 def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: int = 3000):
     """Flying laps over a (fuel x tire) grid, averaged over the tracks of a pool; plus the pit-lane loss.
 
     Returns a dict of arrays: lap_time, fuel_used, tire_used (F, W), pit_loss (s a lap with a stop takes
-    beyond the normal lap, not counting the stop itself), lap_length (mean m).
+    beyond the normal lap, not counting the stop itself), pit_time, lap_length (mean m), completed (F, W).
     """
     fuel_grid, tire_grid = jnp.asarray(fuel_grid), jnp.asarray(tire_grid)
+    res = params.resources
+    slow_burn = params.replace(
+        resources=res.replace(fuel_per_mj=res.fuel_per_mj * BURN_SCALE, idle_burn=res.idle_burn * BURN_SCALE)
+    )
 
     def one_track(track):
         def at(f, w):
-            return flying_lap(env, params, track, f, w, steps=steps)
+            lap = flying_lap(env, slow_burn, track, f, w, steps=steps)
+            return {**lap, "fuel_used": lap["fuel_used"] / BURN_SCALE}
 
         grid = jax.vmap(lambda f: jax.vmap(lambda w: at(f, w))(tire_grid))(fuel_grid)
         stop = flying_lap(env, params, track, 1.0, 1.0, box=True, steps=steps)
@@ -87,13 +98,22 @@ def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: in
         return grid, stop["lap_time"] - clean["lap_time"] - params.race.pit_time
 
     grid, pit_loss = jax.vmap(one_track)(track_pool)
+    # Means over the tracks where the expert completed the lap (on a worn-out set it may not, on some).
+    done = grid["completed"]
+    count = jnp.maximum(done.sum(0), 1)
+
+    def mean_done(x):
+        return jnp.where(done, x, 0.0).sum(0) / count
+
+    lap_time = mean_done(grid["lap_time"])
+    lap_time = jnp.where(done.any(0), lap_time, 1.5 * jnp.max(jnp.where(done.any(0), lap_time, 0.0)))
     return {
         "fuel_grid": fuel_grid,
         "tire_grid": tire_grid,
-        "lap_time": grid["lap_time"].mean(0),
-        "fuel_used": grid["fuel_used"].mean(0),
-        "tire_used": grid["tire_used"].mean(0),
-        "completed": grid["completed"].all(0),
+        "lap_time": lap_time,
+        "fuel_used": mean_done(grid["fuel_used"]),
+        "tire_used": mean_done(grid["tire_used"]),
+        "completed": done.mean(0),
         "pit_loss": pit_loss.mean(),
         "pit_time": jnp.asarray(params.race.pit_time),
         "lap_length": track_pool.length.mean(),

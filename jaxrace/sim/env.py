@@ -62,7 +62,7 @@ class EnvConfig:
         if not isinstance(self.frame_size, int) or self.frame_size < 0:
             raise ValueError(f"EnvConfig.frame_size must be an integer >= 0 (0 = no frames), got {self.frame_size!r}")
         if self.frame_size:
-            self.render_config  # validates the rendering fields
+            _ = self.render_config  # validates the rendering fields
 
     @property
     def render_config(self) -> render.RenderConfig:
@@ -220,7 +220,11 @@ class RaceEnv:
         return self.reset_on_track(k_res, track, params, track_id)
 
     def reset_on_track(self, key, track: Track, params: EnvParams, track_id=None):
-        """Start a race on a given track: the grid behind the line, full tanks, fresh tires."""
+        """Start a race on a given track: the grid behind the line, full tanks, fresh tires.
+
+        With frames on, a `track_id` means the track is that entry of the pool, whose map is in
+        `params.textures`; without one (or without pool maps) the track's map is rasterised here into the state.
+        """
         n = self.config.num_cars
         slot = jnp.arange(n, dtype=jnp.float32)
         behind = slot * params.race.grid_spacing
@@ -274,7 +278,9 @@ class RaceEnv:
         active = ~(race.finished | race.crashed | race.stalled)
         on_grass = jnp.abs(race.lateral) > track.half_width[race.index]
         surface = jnp.where(on_grass, params.car.grass_grip, track.friction[race.index])
-        tyre_grip, mass, drive_enabled = resources.car_effects(state.res, cfg.resource_mode, params.car.mass, params.resources)
+        tyre_grip, mass, drive_enabled = resources.car_effects(
+            state.res, cfg.resource_mode, params.car.mass, params.resources
+        )
         car, tele = step_car(
             state.car,
             steer,
@@ -299,7 +305,7 @@ class RaceEnv:
         speed = car.speed * jnp.where(touched, 0.97, 1.0) * jnp.where(hit, 0.5, 1.0)
         car = car.replace(x=xy[:, 0], y=xy[:, 1], speed=speed)
 
-        s, lateral, index, seg_heading = jax.vmap(tracks.project, (None, 0))(track, xy)
+        s, lateral, index, seg_heading = jax.vmap(tracks.project, (None, 0, 0))(track, xy, race.index)
         res = resources.deplete(
             state.res, cfg.resource_mode, tele.drive_power, tele.tyre_power, car.slide, params.race.dt, params.resources
         )

@@ -8,9 +8,16 @@ Two stages, so the per-step cost is a gather and a few array ops per pixel (Craf
    is splatted segment by segment: each centreline segment writes a small patch of texels, and a scatter-min
    over a key that packs (distance to the centreline, material) keeps the nearest segment's material.
 2. `render_cars` (every step): for each car, the view's pixel grid, rotated with the car's heading, is mapped
-   into texel indices (an affine map, so each coordinate is a row term plus a column term), the ids are gathered
-   and turned into colours by a palette lookup, the other cars are painted as rotated rectangles, the own car
-   as a fixed sprite (it never moves in its own view), and the HUD strip is drawn from per-column fill bounds.
+   into texel indices (an affine map, so each coordinate is a row term plus a column term), the ids are gathered,
+   the other cars are painted as rotated rectangles and the own car as a fixed sprite (it never moves in its own
+   view), the HUD strip is drawn from per-column fill bounds, all as uint8 colour ids; one palette gather at the
+   end makes the RGB frame.
+
+Cost (64x64, one car, 1024 envs, jax 0.10.2 CPU, measured on the 2-core dev machine): ~90k frames per CPU-second
+for the renderer alone, about half of it the texel gather and half the final palette gather. Every other way
+tried to produce the (H, W, 3) uint8 layout (stacking channels, broadcasting, bit-packing then bitcasting,
+pair palettes, planar then transpose) was 2-8x slower on XLA's CPU backend, and compositing cars on RGB arrays
+was slower than on ids.
 
 Outside the texture the map wraps around; the texture carries a grass margin wider than any view can reach
 from where a car may still drive, so the wrap is never seen in practice. Nothing here branches on traced
@@ -28,7 +35,6 @@ import numpy as np
 from flax import struct
 
 from jaxrace.sim.track import Track, TrackConfig
-
 
 # Colour ids. The texture stores the static ones (< 16, they share a scatter key with a distance); cars and
 # the HUD are composited as ids too, and one palette lookup at the end makes the colours (compositing on
@@ -148,7 +154,7 @@ def _grass(ix, iy, texel):
     return jnp.asarray(GRASS_IDS, jnp.int32)[jnp.abs(h >> 7) % 3]
 
 
-def _segment_materials(track: Track, p, k, cfg_track: TrackConfig):
+def _segment_materials(track: Track, p, k):
     """Distance to centreline segment k and the material there, for points p (..., 2)."""
     n = track.num_points
     k1 = (k + 1) % n
@@ -206,7 +212,7 @@ def build_texture(track: Track, track_cfg: TrackConfig, cfg: RenderConfig) -> Tr
     iy = centre[:, 1, None, None] + offsets[None, :, None]  # (N, P, 1)
     ix, iy = jnp.broadcast_arrays(ix, iy)
     p = origin + (jnp.stack([ix, iy], axis=-1) + 0.5) * texel  # texel centres, (N, P, P, 2)
-    dist, material, written = jax.vmap(lambda pk, k: _segment_materials(track, pk, k, track_cfg))(p, ks)
+    dist, material, written = jax.vmap(lambda pk, k: _segment_materials(track, pk, k))(p, ks)
     # Nearest segment wins: the key orders by distance first, then carries the material in its low bits.
     key = (jnp.round(dist * 256).astype(jnp.int32) << MATERIAL_BITS) | material.astype(jnp.int32)
     big = jnp.iinfo(jnp.int32).max
@@ -327,7 +333,7 @@ def _view(ids_flat, base, origin, pose, others, cfg: RenderConfig, texel: float)
     v = ((y - origin[1]) / texel + forward * (sin / texel))[:, None] + (left * (cos / texel))[None, :]
     iu = jnp.floor(u).astype(jnp.int32) & (size - 1)
     iv = jnp.floor(v).astype(jnp.int32) & (size - 1)
-    ids = ids_flat[base + iv * size + iu]
+    ids = ids_flat.at[base + iv * size + iu].get(mode="promise_in_bounds")  # in range by construction
 
     # Other cars, painter's order. Their pose relative to this car's camera frame, then each pixel's
     # coordinates in the other car's body frame (again a row term plus a column term).
@@ -351,7 +357,7 @@ def _view(ids_flat, base, origin, pose, others, cfg: RenderConfig, texel: float)
 
 
 def render_cars(texture: TrackTexture, xy, yaw, hud: HudValues, track_cfg: TrackConfig, cfg: RenderConfig,
-                track_id=None, pool_size: int = 0):
+                track_id=None):
     """Frames (C, H, W, 3) uint8, one per car of one environment.
 
     `texture` is either one track's map, or a pool of maps (leading axis) with `track_id` selecting one: the
@@ -359,12 +365,11 @@ def render_cars(texture: TrackTexture, xy, yaw, hud: HudValues, track_cfg: Track
     """
     texel = texel_metres(track_cfg, cfg)
     size = cfg.texture_size
+    ids_flat = texture.ids.reshape(-1)
     if track_id is None:
-        ids_flat, base, origin = texture.ids.reshape(-1), 0, texture.origin
+        base, origin = 0, texture.origin
     else:
-        ids_flat = texture.ids.reshape(-1)
-        base = track_id.astype(jnp.int32) * (size * size)
-        origin = texture.origin[track_id]
+        base, origin = track_id.astype(jnp.int32) * (size * size), texture.origin[track_id]
     num_cars = xy.shape[0]
     # For car i, the others are every j != i (a static table; empty for a single car).
     others_idx = np.array([[j for j in range(num_cars) if j != i] for i in range(num_cars)], np.int32)
@@ -375,8 +380,9 @@ def render_cars(texture: TrackTexture, xy, yaw, hud: HudValues, track_cfg: Track
         view = _view(ids_flat, base, origin, pose, (xy[o, 0], xy[o, 1], yaw[o]), cfg, texel)
         if cfg.hud:
             view = jnp.concatenate([view, _hud_strip(cfg, jax.tree_util.tree_map(lambda a: a[i], hud))], axis=0)
-        # int32 indices: a gather with uint8 indices runs about half as fast here.
-        return jnp.asarray(PALETTE)[view.astype(jnp.int32)]
+        # One palette lookup makes the colours. int32 indices: with uint8 ones this gather runs at half speed,
+        # and a gather is the cheapest way found to produce the (H, W, 3) layout on XLA's CPU backend.
+        return jnp.asarray(PALETTE).at[view.astype(jnp.int32)].get(mode="promise_in_bounds")
 
     return jax.vmap(one)(jnp.arange(num_cars), (xy[:, 0], xy[:, 1], yaw))
 

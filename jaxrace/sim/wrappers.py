@@ -31,7 +31,52 @@ class AutoReset:
     def step(self, key, state, action, params):
         k_step, k_reset = jax.random.split(key)
         obs, state, reward, done, info = self.env.step(k_step, state, action, params)
+        # What a truncated episode's value bootstrap needs: the features of its real last observation.
+        info = {**info, "final_features": obs.features}
         obs_reset, state_reset = self.env.reset(k_reset, params)
         obs = tree_select(done, obs_reset, obs)
         state = tree_select(done, state_reset, state)
         return obs, state, reward, done, info
+
+
+EVENTS = ("lap_completed", "pit_served", "decision_point", "shortcut", "invalid_action", "contact", "off_track")
+
+
+class ActionRepeat:
+    """Apply each action for `repeat` env steps (a decision every `repeat` physics steps).
+
+    Rewards are summed; once the episode ends inside the repeat, the remaining sub-steps leave the state as
+    it was, so nothing happens after the end. The observation is made once, after the last sub-step.
+    """
+
+    def __init__(self, env, repeat: int):
+        if not isinstance(repeat, int) or repeat < 1:
+            raise ValueError(f"ActionRepeat.repeat must be an integer >= 1, got {repeat!r}")
+        self.env = env
+        self.repeat = repeat
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, key, params):
+        return self.env.reset(key, params)
+
+    def step(self, key, state, action, params):
+        keys = jax.random.split(key, self.repeat)
+        _, state, reward, done, info = self.env.step(keys[0], state, action, params)
+
+        def sub_step(carry, k):
+            state, reward, done, info = carry
+            _, new_state, r, d, new_info = self.env.step(k, state, action, params)
+            state = tree_select(done, state, new_state)
+            merged = tree_select(done, info, new_info)
+            # One-step events must survive the repeat: a lap completed in the first sub-step still counts.
+            for name in EVENTS:
+                if name in info:
+                    merged[name] = info[name] | (new_info[name] & ~done)
+            info = merged
+            reward = reward + jnp.where(done, 0.0, r)
+            return (state, reward, done | d, info), None
+
+        (state, reward, done, info), _ = jax.lax.scan(sub_step, (state, reward, done, info), keys[1:])
+        return self.env.observe(state, params), state, reward, done, info

@@ -1,0 +1,200 @@
+"""PPO for the pit-stop strategist on a vmapped batch of lap-level strategy envs.
+
+`make_train(config)` -> pure `train(key, table=None)`: one jitted program (init, then a scan over updates),
+vmappable over seeds. For a host loop with progress between compiled chunks use `make_train_parts`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from flax.training.train_state import TrainState
+
+from jaxrace.learn import ppo, strategy
+from jaxrace.learn.distributions import categorical
+from jaxrace.learn.networks import PitMLP
+
+
+@dataclasses.dataclass(frozen=True)
+class PitTrainConfig:
+    """Defaults = the `fast` preset: ~300k env steps a seed. One epoch of 16 minibatches per update at a
+    high (annealed) rate trades sample reuse for env throughput, which is nearly free here; gamma = 1
+    because the race_time objective is the undiscounted T_total of a fixed-length race."""
+
+    num_envs: int = 1024  # strategy envs stepped in lockstep
+    num_steps: int = 10  # decisions per env per rollout (one 10-lap race)
+    num_updates: int = 30
+    hidden: tuple[int, ...] = (32, 32)
+    ppo: ppo.PPOConfig = ppo.PPOConfig(
+        learning_rate=6e-3, gamma=1.0, gae_lambda=0.95, ent_coef=0.003, num_epochs=1, num_minibatches=16
+    )
+    env: strategy.StrategyConfig = strategy.StrategyConfig()
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps_per_update * self.num_updates
+
+
+# The source paper's SB3 settings: one env, n_steps 2048, batch 64 (32 minibatches), 40 epochs, constant lr
+# 7e-5, gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, value 0.5, grad-norm 0.5, 64-64 hidden;
+# 500,000 steps ~ 244 updates. (Leaky ReLU as the paper says; its code used ReLU.)
+PAPER_PPO = ppo.PPOConfig(
+    learning_rate=7e-5, anneal_lr=False, gamma=0.99, gae_lambda=0.95, clip_eps=0.2, clip_value=False,
+    vf_coef=0.5, ent_coef=0.01, max_grad_norm=0.5, num_epochs=40, num_minibatches=32,
+)
+PRESETS = ("fast", "paper")
+
+
+def preset(name: str = "fast", reward_mode: str = "race_time", race_laps: int = 10) -> PitTrainConfig:
+    env = strategy.StrategyConfig(race_laps=race_laps, reward_mode=reward_mode)
+    if name == "fast":
+        config = PitTrainConfig(env=env)
+        if reward_mode != "race_time":  # Eq. 5 rewards are O(100): the paper's discount keeps returns bounded
+            config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, gamma=0.99))
+        return config
+    if name == "paper":
+        return PitTrainConfig(
+            num_envs=1, num_steps=2048, num_updates=500_000 // 2048, hidden=(64, 64), ppo=PAPER_PPO, env=env
+        )
+    raise ValueError(f"unknown preset {name!r}; choose from {PRESETS}")
+
+
+@struct.dataclass
+class Transition:
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+
+
+@struct.dataclass
+class Runner:
+    train_state: TrainState
+    env_state: strategy.StrategyState
+    obs: jax.Array
+    key: jax.Array
+    table: strategy.LapTable
+
+
+def greedy_policy(network: PitMLP, params: Any):
+    return lambda obs: jnp.argmax(network.apply(params, obs)[0], axis=-1)
+
+
+def make_train_parts(config: PitTrainConfig):
+    """(init(key, table) -> Runner, run(runner, n_updates) -> (Runner, metrics per update)).
+
+    `run` is pure; jit it with n_updates static. Metrics (each (n_updates,)): PPO losses, the mean
+    T_total of races that finished during the rollout, and the greedy policy's T_total on the
+    evaluation race (lap 0, full).
+    """
+    network = PitMLP(hidden=config.hidden)
+    env_config = config.env
+    optimizer = ppo.make_optimizer(config.ppo, config.num_updates)
+
+    def init(key: jax.Array, table: strategy.LapTable | None = None) -> Runner:
+        table = strategy.synthetic_lap_table() if table is None else table
+        k_net, k_env, k_run = jax.random.split(key, 3)
+        params = network.init(k_net, jnp.zeros((env_config.obs_dim,), jnp.float32))
+        train_state = TrainState.create(apply_fn=network.apply, params=params, tx=optimizer)
+        obs, env_state = jax.vmap(strategy.reset, in_axes=(0, None, None))(
+            jax.random.split(k_env, config.num_envs), table, env_config
+        )
+        return Runner(train_state, env_state, obs, k_run, table)
+
+    def loss_fn(params, minibatch):
+        transitions, advantages, returns = minibatch
+        logits, value = network.apply(params, transitions.obs)
+        dist = categorical(logits)
+        return ppo.ppo_loss(
+            dist.log_prob(transitions.action), transitions.log_prob, advantages, value, transitions.value,
+            returns, dist.entropy(), config.ppo,
+        )
+
+    env_step = jax.vmap(strategy.step_auto_reset, in_axes=(0, 0, 0, None, None))
+
+    def one_update(runner: Runner, _):
+        params, table = runner.train_state.params, runner.table
+
+        def act(carry, _):
+            env_state, obs, key = carry
+            key, k_act, k_env = jax.random.split(key, 3)
+            logits, value = network.apply(params, obs)
+            dist = categorical(logits)
+            action = dist.sample(seed=k_act)
+            next_obs, env_state, reward, terminated, truncated, info = env_step(
+                jax.random.split(k_env, config.num_envs), env_state, action, table, env_config
+            )
+            transition = Transition(obs, action, dist.log_prob(action), value, reward, terminated, truncated)
+            finished = terminated | truncated
+            return (env_state, next_obs, key), (transition, finished, info["race_time"])
+
+        (env_state, obs, key), (transitions, finished, race_time) = jax.lax.scan(
+            act, (runner.env_state, runner.obs, runner.key), None, length=config.num_steps
+        )
+        _, last_value = network.apply(params, obs)
+        # The race ends by termination only, so no truncation bootstrap values are needed.
+        next_values = ppo.bootstrap_values(transitions.value, last_value)
+        advantages, returns = ppo.gae(
+            transitions.reward, transitions.value, next_values, transitions.terminated, transitions.truncated,
+            gamma=config.ppo.gamma, lam=config.ppo.gae_lambda,
+        )
+        # Feed-forward policy: view the (T, B) samples as one long env axis so minibatches mix freely.
+        batch = jax.tree_util.tree_map(
+            lambda x: x.reshape(1, -1, *x.shape[2:]), (transitions, advantages, returns)
+        )
+        key, k_update = jax.random.split(key)
+        train_state, losses = ppo.update(runner.train_state, batch, k_update, loss_fn, config.ppo)
+
+        races = jnp.sum(finished)
+        greedy = strategy.rollout(greedy_policy(network, train_state.params), table, env_config)
+        metrics = dict(losses)
+        metrics["rollout_t_total"] = jnp.sum(jnp.where(finished, race_time, 0.0)) / jnp.maximum(races, 1)
+        metrics["greedy_t_total"] = greedy.t_total
+        metrics["greedy_dnf"] = greedy.dnf
+        return Runner(train_state, env_state, obs, key, table), metrics
+
+    def run(runner: Runner, n_updates: int):
+        return jax.lax.scan(one_update, runner, None, length=n_updates)
+
+    return init, run
+
+
+def make_train(config: PitTrainConfig):
+    """Pure `train(key, table=None) -> (Runner, metrics)`; jit and vmap it over seeds as you like."""
+    init, run = make_train_parts(config)
+
+    def train(key: jax.Array, table: strategy.LapTable | None = None):
+        return run(init(key, table), config.num_updates)
+
+    return train
+
+
+def evaluate(config: PitTrainConfig, params: Any, table: strategy.LapTable) -> strategy.RaceResult:
+    """The greedy (argmax) strategist on the evaluation race."""
+    return strategy.rollout(greedy_policy(PitMLP(hidden=config.hidden), params), table, config.env)
+
+
+def compare(config: PitTrainConfig, seed_params: Any, table: strategy.LapTable) -> dict[str, Any]:
+    """The learned strategists (params with a leading seed axis) beside the references on the evaluation
+    race: exact DP optimum, best fixed threshold (and its theta), the seed code's rule, never pit.
+    Pure; jit it as one program."""
+    theta, threshold = strategy.best_threshold(table, config.env)
+    return {
+        "learned": jax.vmap(lambda params: evaluate(config, params, table))(seed_params),
+        "dp_optimal": strategy.dp_optimum(table, config.env),
+        "best_threshold": threshold,
+        "best_threshold_theta": theta,
+        "seed_rule": strategy.rollout(strategy.seed_code_policy, table, config.env),
+        "never_pit": strategy.rollout(strategy.never_pit_policy, table, config.env),
+    }

@@ -1,0 +1,193 @@
+"""PPO core shared by both layers: GAE, the clipped loss, and the epochs x minibatches update.
+
+Layout convention: rollout arrays are time-major, (T, B, ...). Minibatches split the env axis B only, so a
+minibatch is a set of whole length-T sequences and a recurrent caller can replay them from stored carries.
+A feed-forward caller that wants sample-level shuffling reshapes its batch to (1, T*B, ...) first.
+The loss is the caller's: it maps (params, minibatch) to (scalar, metrics), typically by running its network
+and handing the pieces to `ppo_loss`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax.training.train_state import TrainState
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Static PPO hyperparameters (hashable: safe to close over in jit)."""
+
+    learning_rate: float = 3e-4
+    anneal_lr: bool = True  # linear decay to 0 over the run
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    clip_value: bool = False  # clip the value update to +-clip_eps around the rollout's value
+    vf_coef: float = 0.5
+    ent_coef: float = 0.01
+    max_grad_norm: float = 0.5
+    num_epochs: int = 4
+    num_minibatches: int = 4
+    normalize_advantages: bool = True  # per minibatch
+    adam_eps: float = 1e-5
+
+
+# --------------------------------------------------------------------------------------------------- GAE
+def bootstrap_values(
+    values: jax.Array,
+    last_value: jax.Array,
+    truncated: jax.Array | None = None,
+    final_values: jax.Array | None = None,
+) -> jax.Array:
+    """V(s_{t+1}) for each step of a (T, B) rollout whose envs auto-reset.
+
+    After an auto-reset, values[t+1] belongs to the *new* episode. That is harmless on termination (GAE
+    drops the bootstrap) but wrong on truncation, where the episode's real next state still has value:
+    pass `final_values` (T, B), V of the pre-reset observation, and it is used wherever `truncated`.
+    """
+    next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
+    if final_values is not None:
+        if truncated is None:
+            raise ValueError("final_values needs the truncated mask that says where to use them")
+        next_values = jnp.where(truncated, final_values, next_values)
+    return next_values
+
+
+def gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    next_values: jax.Array,
+    terminated: jax.Array,
+    truncated: jax.Array,
+    *,
+    gamma: float = 0.99,
+    lam: float = 0.95,
+    discount: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation over (T, B) arrays; returns (advantages, value targets).
+
+    terminated: the next state is terminal, worth 0, so no bootstrap.
+    truncated: the episode was cut (time limit); bootstrap from next_values but stop the trace there.
+    discount: optional per-step discount (T, B) replacing `gamma`, e.g. gamma**k for a macro action that
+    lasted k env steps; the trace decays by discount * lam per decision.
+    """
+    terminated = terminated.astype(rewards.dtype)
+    episode_ends = jnp.maximum(terminated, truncated.astype(rewards.dtype))
+    discount = jnp.full_like(rewards, gamma) if discount is None else discount.astype(rewards.dtype)
+    deltas = rewards + discount * (1.0 - terminated) * next_values - values
+    trace_decay = discount * lam * (1.0 - episode_ends)
+
+    def backward(next_advantage, step):
+        delta, decay = step
+        advantage = delta + decay * next_advantage
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(
+        backward, jnp.zeros_like(rewards[0]), (deltas, trace_decay), reverse=True
+    )
+    return advantages, advantages + values
+
+
+# -------------------------------------------------------------------------------------------------- loss
+def ppo_loss(
+    log_prob: jax.Array,
+    old_log_prob: jax.Array,
+    advantages: jax.Array,
+    value: jax.Array,
+    old_value: jax.Array,
+    returns: jax.Array,
+    entropy: jax.Array,
+    config: PPOConfig,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Clipped surrogate + value loss + entropy bonus, all means over the given samples."""
+    if config.normalize_advantages:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    log_ratio = log_prob - old_log_prob
+    ratio = jnp.exp(log_ratio)
+    surrogate = jnp.minimum(
+        ratio * advantages, jnp.clip(ratio, 1.0 - config.clip_eps, 1.0 + config.clip_eps) * advantages
+    )
+    policy_loss = -surrogate.mean()
+
+    value_error = jnp.square(value - returns)
+    if config.clip_value:
+        clipped = old_value + jnp.clip(value - old_value, -config.clip_eps, config.clip_eps)
+        value_error = jnp.maximum(value_error, jnp.square(clipped - returns))
+    value_loss = 0.5 * value_error.mean()
+
+    entropy = entropy.mean()
+    total = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+    metrics = {
+        "loss": total,
+        "policy_loss": policy_loss,
+        "value_loss": value_loss,
+        "entropy": entropy,
+        # the low-variance estimator of KL(old || new): mean((r - 1) - log r)
+        "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+        "clip_fraction": jnp.mean(jnp.abs(ratio - 1.0) > config.clip_eps),
+    }
+    return total, metrics
+
+
+# ------------------------------------------------------------------------------------------------ update
+def make_optimizer(config: PPOConfig, num_updates: int | None = None) -> optax.GradientTransformation:
+    """Global-norm clipping then Adam; with `anneal_lr`, the rate decays linearly to 0 over the
+    num_updates * epochs * minibatches gradient steps of the run."""
+    learning_rate: float | optax.Schedule = config.learning_rate
+    if config.anneal_lr:
+        if num_updates is None:
+            raise ValueError("anneal_lr needs num_updates to know where the schedule ends")
+        steps = num_updates * config.num_epochs * config.num_minibatches
+        learning_rate = optax.linear_schedule(config.learning_rate, 0.0, steps)
+    # flatten: one concatenated vector instead of one small op per parameter leaf (faster to compile)
+    return optax.flatten(
+        optax.chain(
+            optax.clip_by_global_norm(config.max_grad_norm),
+            optax.adam(learning_rate, eps=config.adam_eps),
+        )
+    )
+
+
+LossFn = Callable[[Any, Any], tuple[jax.Array, dict[str, jax.Array]]]
+
+
+def update(
+    train_state: TrainState,
+    batch: Any,
+    key: jax.Array,
+    loss_fn: LossFn,
+    config: PPOConfig,
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """`num_epochs` passes over `batch`, each a fresh shuffle of the env axis cut into `num_minibatches`.
+
+    batch: pytree whose every leaf is (T, B, ...); a leaf with no time axis (e.g. an initial LSTM carry)
+    is stored as (1, B, ...). Returns the new state and the metrics averaged over all gradient steps.
+    """
+    num_envs = jax.tree_util.tree_leaves(batch)[0].shape[1]
+    if num_envs % config.num_minibatches:
+        raise ValueError(f"env axis {num_envs} does not split into {config.num_minibatches} minibatches")
+    envs_per_minibatch = num_envs // config.num_minibatches
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def split(leaf, permutation):
+        leaf = jnp.take(leaf, permutation, axis=1)
+        leaf = leaf.reshape(leaf.shape[0], config.num_minibatches, envs_per_minibatch, *leaf.shape[2:])
+        return jnp.swapaxes(leaf, 0, 1)  # (M, T, B/M, ...)
+
+    def minibatch_step(state, minibatch):
+        (_, metrics), grads = grad_fn(state.params, minibatch)
+        return state.apply_gradients(grads=grads), metrics
+
+    def epoch(state, epoch_key):
+        permutation = jax.random.permutation(epoch_key, num_envs)
+        minibatches = jax.tree_util.tree_map(lambda leaf: split(leaf, permutation), batch)
+        return jax.lax.scan(minibatch_step, state, minibatches)
+
+    train_state, metrics = jax.lax.scan(epoch, train_state, jax.random.split(key, config.num_epochs))
+    return train_state, jax.tree_util.tree_map(jnp.mean, metrics)

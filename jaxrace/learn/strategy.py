@@ -1,0 +1,361 @@
+"""Lap-level race strategy: the lap table, a stateless strategy env, the exact DP optimum, baselines.
+
+One env step is one lap. The strategist decides at the pit entry near the end of the lap; a stop is served
+before the line, so that lap costs pit_time + pit_loss more and the next lap starts full (fuel = tire = 1).
+
+State vs observation. The state holds the levels at the *start* of the lap, which index the lap table. The
+strategist sees the levels it would read at this lap's pit entry, i.e. after the lap's consumption (taken
+as the whole lap's: the entry is near the line). Given the table both carry the same information; the
+pit-entry reading is what a car on track reports when the decision is due.
+
+Running dry: fuel at lap start below that lap's fuel use is a DNF. The step adds `dnf_penalty_s` to the race
+clock (so T_total of a DNF = time so far + penalty) and the episode terminates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+STAY_OUT, BOX = 0, 1
+REWARD_MODES = ("race_time", "paper", "paper_prose")
+
+
+# ------------------------------------------------------------------------------------------- lap table
+@struct.dataclass
+class LapTable:
+    """Per-lap outcomes at racing pace as a function of the levels at lap start (bilinear between points).
+
+    fuel_grid (F,), tire_grid (W,): ascending levels in [0, 1]. lap_time (F, W) seconds; fuel_used and
+    tire_used (F, W): fraction of a full tank / a new tire consumed over the lap. pit_loss: seconds a lap
+    with a stop takes beyond the normal lap (pit-lane driving), excluding the stationary pit_time.
+    Outside the grid the edge values hold.
+    """
+
+    fuel_grid: jax.Array
+    tire_grid: jax.Array
+    lap_time: jax.Array
+    fuel_used: jax.Array
+    tire_used: jax.Array
+    pit_loss: jax.Array
+    pit_time: jax.Array = 15.0
+
+    def lookup(self, fuel: jax.Array, tire: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(lap_time, fuel_used, tire_used) for a lap started at these levels."""
+        i, s = _bracket(self.fuel_grid, fuel)
+        j, t = _bracket(self.tire_grid, tire)
+
+        def bilinear(values):
+            low = values[i, j] * (1 - t) + values[i, j + 1] * t
+            high = values[i + 1, j] * (1 - t) + values[i + 1, j + 1] * t
+            return low * (1 - s) + high * s
+
+        return bilinear(self.lap_time), bilinear(self.fuel_used), bilinear(self.tire_used)
+
+    @property
+    def stop_cost(self) -> jax.Array:
+        return self.pit_time + self.pit_loss
+
+
+def _bracket(grid: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Index of the grid cell holding x and x's position in it, clamped to the grid's ends."""
+    # Counting the grid points <= x beats a binary search for grids this small, and compiles to no loop.
+    i = jnp.clip(jnp.sum(grid <= x[..., None], axis=-1) - 1, 0, grid.shape[0] - 2)
+    frac = (x - grid[i]) / (grid[i + 1] - grid[i])
+    return i, jnp.clip(frac, 0.0, 1.0)
+
+
+def validate_lap_table(table: LapTable) -> None:
+    """Host-side sanity check (not for use under jit): shapes, ascending grids in [0, 1], finite values."""
+    fuel_grid, tire_grid = np.asarray(table.fuel_grid), np.asarray(table.tire_grid)
+    shape = (fuel_grid.size, tire_grid.size)
+    for name in ("lap_time", "fuel_used", "tire_used"):
+        values = np.asarray(getattr(table, name))
+        if values.shape != shape:
+            raise ValueError(f"LapTable.{name} has shape {values.shape}, expected {shape}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"LapTable.{name} has non-finite entries")
+    for name, grid in (("fuel_grid", fuel_grid), ("tire_grid", tire_grid)):
+        if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0) or grid[0] < 0 or grid[-1] > 1:
+            raise ValueError(f"LapTable.{name} must be >= 2 strictly ascending levels in [0, 1]")
+    if np.any(np.asarray(table.lap_time) <= 0) or np.any(np.asarray(table.fuel_used) <= 0):
+        raise ValueError("LapTable lap_time and fuel_used must be positive")
+
+
+def synthetic_lap_table(points: int = 21) -> LapTable:
+    """ANALYTIC STAND-IN, not measured: a plausible table so the strategy layer works before the full env's
+    `measure_lap_table` exists. ~27 s laps; a full tank lasts ~6.9 laps; a full tank costs ~1.2 s a lap
+    (mass); tire wear costs ~2 s a lap from new to 0.25 (plateau), then a cliff adds up to ~8 s more.
+    """
+    grid = jnp.linspace(0.0, 1.0, points)
+    fuel, tire = jnp.meshgrid(grid, grid, indexing="ij")
+    cliff = jnp.square(jnp.clip((0.25 - tire) / 0.25, 0.0, 1.0))
+    lap_time = 25.8 + 1.2 * fuel + 2.0 * (1.0 - tire) + 8.0 * cliff
+    fuel_used = 0.138 + 0.012 * fuel  # a heavier car burns a little more
+    tire_used = 0.115 + 0.02 * fuel + 0.03 * cliff  # ... and wears a little more; a worn tire slides more
+    return LapTable(grid, grid, lap_time, fuel_used, tire_used, pit_loss=jnp.asarray(5.0),
+                    pit_time=jnp.asarray(15.0))
+
+
+# ------------------------------------------------------------------------------------------ strategy env
+@dataclasses.dataclass(frozen=True)
+class StrategyConfig:
+    """Static settings of the lap-level env (hashable)."""
+
+    race_laps: int = 10
+    reward_mode: str = "race_time"  # race_time | paper | paper_prose
+    dnf_penalty_s: float = 1000.0  # race clock added on running dry (dominates any finishing plan)
+    # race_time reward = -(seconds this lap - min table lap time) / reward_scale_s. Subtracting a constant
+    # per lap keeps rewards O(1); for any race that finishes the return is -(T_total - N * const) / scale.
+    reward_scale_s: float = 10.0
+    observe_laps_left: bool = True
+    # Training aid: start episodes at a random lap with random levels, so states off the greedy path
+    # are visited. The evaluation race always starts at lap 0, full.
+    random_starts: bool = False
+
+    def __post_init__(self):
+        if self.reward_mode not in REWARD_MODES:
+            raise ValueError(f"reward_mode must be one of {REWARD_MODES}, got {self.reward_mode!r}")
+        if self.race_laps < 1:
+            raise ValueError("race_laps must be >= 1")
+
+    @property
+    def obs_dim(self) -> int:
+        return 3 if self.observe_laps_left else 2
+
+
+@struct.dataclass
+class StrategyState:
+    lap: jax.Array  # laps completed (int32)
+    fuel: jax.Array  # levels at the start of the current lap
+    tire: jax.Array
+    race_time: jax.Array  # simulated seconds so far (includes a DNF penalty)
+    stops: jax.Array  # int32
+    dnf: jax.Array  # bool
+
+
+def pit_entry_levels(state: StrategyState, table: LapTable) -> tuple[jax.Array, jax.Array]:
+    """Fuel and tire the car will show at this lap's pit entry (>= 0)."""
+    _, fuel_used, tire_used = table.lookup(state.fuel, state.tire)
+    return jnp.maximum(state.fuel - fuel_used, 0.0), jnp.maximum(state.tire - tire_used, 0.0)
+
+
+def observe(state: StrategyState, table: LapTable, config: StrategyConfig) -> jax.Array:
+    fuel, tire = pit_entry_levels(state, table)
+    features = [fuel, tire]
+    if config.observe_laps_left:
+        features.append((config.race_laps - state.lap) / config.race_laps)  # 1 on lap 1, 1/N on the last
+    return jnp.stack(features, axis=-1).astype(jnp.float32)
+
+
+def start_state(fuel=1.0, tire=1.0, lap=0) -> StrategyState:
+    return StrategyState(
+        lap=jnp.asarray(lap, jnp.int32),
+        fuel=jnp.asarray(fuel, jnp.float32),
+        tire=jnp.asarray(tire, jnp.float32),
+        race_time=jnp.asarray(0.0, jnp.float32),
+        stops=jnp.asarray(0, jnp.int32),
+        dnf=jnp.asarray(False),
+    )
+
+
+def reset(key: jax.Array, table: LapTable, config: StrategyConfig) -> tuple[jax.Array, StrategyState]:
+    if config.random_starts:
+        k_lap, k_fuel, k_tire = jax.random.split(key, 3)
+        state = start_state(
+            fuel=jax.random.uniform(k_fuel, minval=0.2, maxval=1.0),
+            tire=jax.random.uniform(k_tire, minval=0.1, maxval=1.0),
+            lap=jax.random.randint(k_lap, (), 0, config.race_laps),
+        )
+    else:
+        state = start_state()
+    return observe(state, table, config), state
+
+
+def paper_reward(action: jax.Array, fuel: jax.Array, tire: jax.Array, swapped: bool) -> jax.Array:
+    """Eq. 5 of the source paper, on the levels at the decision (pit entry).
+
+    As printed (swapped=False): box with both > 0.1 -> +50; box with both <= 0.1 -> -1000; stay out with
+    both <= 0.1 -> +200; stay out with both > 0.5 -> -40; else 0. The paper's prose describes the same
+    numbers with pit and continue exchanged (its seed code follows the prose): swapped=True.
+    """
+    first, second = (STAY_OUT, BOX) if swapped else (BOX, STAY_OUT)
+    healthy = (fuel > 0.1) & (tire > 0.1)
+    critical = (fuel <= 0.1) & (tire <= 0.1)
+    fresh = (fuel > 0.5) & (tire > 0.5)
+    reward = jnp.where((action == first) & healthy, 50.0, 0.0)
+    reward = jnp.where((action == first) & critical, -1000.0, reward)
+    reward = jnp.where((action == second) & critical, 200.0, reward)
+    return jnp.where((action == second) & fresh, -40.0, reward)
+
+
+def step(
+    key: jax.Array, state: StrategyState, action: jax.Array, table: LapTable, config: StrategyConfig
+) -> tuple[jax.Array, StrategyState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
+    """Drive one lap with `action` decided at its pit entry.
+
+    Returns (obs, state, reward, terminated, truncated, info); info["lap_seconds"] is the clock added.
+    A race always ends by termination (flag or DNF), so truncated is always False here.
+    """
+    del key  # the lap model is deterministic
+    lap_time, fuel_used, tire_used = table.lookup(state.fuel, state.tire)
+    dnf = state.fuel < fuel_used
+    box = (action == BOX) & ~dnf
+    lap_seconds = jnp.where(dnf, config.dnf_penalty_s, lap_time + box * table.stop_cost)
+    fuel_at_entry = jnp.maximum(state.fuel - fuel_used, 0.0)
+    tire_at_entry = jnp.maximum(state.tire - tire_used, 0.0)
+    lap = state.lap + 1
+    next_state = StrategyState(
+        lap=lap,
+        fuel=jnp.where(box, 1.0, fuel_at_entry),
+        tire=jnp.where(box, 1.0, tire_at_entry),
+        race_time=state.race_time + lap_seconds,
+        stops=state.stops + box.astype(jnp.int32),
+        dnf=dnf,
+    )
+    if config.reward_mode == "race_time":
+        reward = -(lap_seconds - jnp.min(table.lap_time)) / config.reward_scale_s
+    else:
+        reward = paper_reward(action, fuel_at_entry, tire_at_entry, swapped=config.reward_mode == "paper_prose")
+    terminated = dnf | (lap >= config.race_laps)
+    info = {"lap_seconds": lap_seconds, "race_time": next_state.race_time, "dnf": dnf}
+    obs = observe(next_state, table, config)
+    return obs, next_state, reward.astype(jnp.float32), terminated, jnp.zeros_like(terminated), info
+
+
+def step_auto_reset(key, state, action, table, config):
+    """`step`, then a fresh race wherever the episode ended (the info still describes the ended one)."""
+    k_step, k_reset = jax.random.split(key)
+    obs, next_state, reward, terminated, truncated, info = step(k_step, state, action, table, config)
+    reset_obs, reset_state = reset(k_reset, table, config)
+    done = terminated | truncated
+    next_state = jax.tree_util.tree_map(lambda r, s: jnp.where(done, r, s), reset_state, next_state)
+    return jnp.where(done, reset_obs, obs), next_state, reward, terminated, truncated, info
+
+
+# ------------------------------------------------------------------------------------------- evaluation
+@struct.dataclass
+class RaceResult:
+    t_total: jax.Array  # s, with the DNF penalty if it ran dry
+    dnf: jax.Array
+    stops: jax.Array
+    actions: jax.Array  # (N,) decision taken each lap (after the race ended: STAY_OUT)
+    lap_seconds: jax.Array  # (N,) clock added each lap (0 after the race ended)
+
+
+def rollout(policy, table: LapTable, config: StrategyConfig, state: StrategyState | None = None) -> RaceResult:
+    """Race from `state` (default: lap 0, full) with `policy(obs) -> action`; deterministic."""
+    state = start_state() if state is None else state
+
+    def lap(carry, _):
+        state, over = carry
+        action = jnp.where(over, STAY_OUT, policy(observe(state, table, config)))
+        _, next_state, _, terminated, _, info = step(jax.random.PRNGKey(0), state, action, table, config)
+        next_state = jax.tree_util.tree_map(lambda old, new: jnp.where(over, old, new), state, next_state)
+        return (next_state, over | terminated), (action, jnp.where(over, 0.0, info["lap_seconds"]))
+
+    over = state.lap >= config.race_laps
+    (final, _), (actions, lap_seconds) = jax.lax.scan(lap, (state, over), None, length=config.race_laps)
+    return RaceResult(final.race_time, final.dnf, final.stops, actions, lap_seconds)
+
+
+def never_pit_policy(obs):
+    return jnp.asarray(STAY_OUT)
+
+
+def threshold_policy(theta):
+    """Box when min(fuel, tire) at the pit entry is below theta."""
+    return lambda obs: (jnp.minimum(obs[0], obs[1]) < theta).astype(jnp.int32)
+
+
+def seed_code_policy(obs):
+    """The seed code's learned rule: box when fuel + tire < 0.5."""
+    return (obs[0] + obs[1] < 0.5).astype(jnp.int32)
+
+
+def best_threshold(table: LapTable, config: StrategyConfig, thetas: jax.Array | None = None):
+    """Grid search over theta; returns (best theta, its RaceResult). Ties go to the smallest theta."""
+    thetas = jnp.linspace(0.0, 1.0, 201) if thetas is None else thetas
+    results = jax.vmap(lambda theta: rollout(threshold_policy(theta), table, config))(thetas)
+    best = jnp.argmin(results.t_total)
+    return thetas[best], jax.tree_util.tree_map(lambda x: x[best], results)
+
+
+# ---------------------------------------------------------------------------------------------- exact DP
+@struct.dataclass
+class DPResult:
+    t_total: jax.Array  # minimal T_total = t_drive + t_pit (s)
+    t_drive: jax.Array
+    t_pit: jax.Array  # stops * (pit_time + pit_loss)
+    plan: jax.Array  # (N,) optimal action each lap from the start state
+    stops: jax.Array
+
+
+def dp_optimum(table: LapTable, config: StrategyConfig, fuel0=1.0, tire0=1.0) -> DPResult:
+    """Exact minimum of T_total by backward induction over (lap, fuel, tire).
+
+    The lap model is deterministic and a stop always refills to (1, 1), so from a start (fuel0, tire0) the
+    only reachable levels are those of the opening stint and of a fresh stint, each after j laps: those
+    2 x N points are the exact bins (no discretisation error; nothing between them is ever visited).
+    Value V[k, origin, j] = least time for laps k..N-1; running dry costs dnf_penalty_s, as in the env.
+    """
+    n = config.race_laps
+
+    def stint(fuel, tire):
+        def lap(levels, _):
+            fuel, tire = levels
+            lap_time, fuel_used, tire_used = table.lookup(fuel, tire)
+            after = (fuel - fuel_used, jnp.maximum(tire - tire_used, 0.0))
+            return after, (lap_time, fuel >= fuel_used)
+
+        _, (lap_time, feasible) = jax.lax.scan(
+            lap, (jnp.asarray(fuel, jnp.float32), jnp.asarray(tire, jnp.float32)), None, length=n
+        )
+        return lap_time, feasible
+
+    opening, fresh = stint(fuel0, tire0), stint(1.0, 1.0)
+    lap_time = jnp.stack([opening[0], fresh[0]])  # (2 origins, N ages)
+    feasible = jnp.stack([opening[1], fresh[1]])
+    penalty = jnp.asarray(config.dnf_penalty_s, jnp.float32)
+
+    def backward(value_next, _):
+        # value_next: (2, N + 1) over (origin, age) at lap k + 1; age N is never reached before the flag.
+        stay = lap_time + value_next[:, 1:]
+        box = lap_time + table.stop_cost + value_next[1, 0]
+        value = jnp.where(feasible, jnp.minimum(stay, box), penalty)
+        value = jnp.concatenate([value, jnp.full((2, 1), penalty)], axis=1)
+        return value, box < stay
+
+    value_end = jnp.zeros((2, n + 1), jnp.float32)
+    values, boxes = jax.lax.scan(backward, value_end, None, length=n)
+    boxes = boxes[::-1]  # (N laps, 2, N): scan ran from the last lap back
+    t_total = values[0, 0]
+
+    def forward(position, k):
+        origin, age = position
+        action = jnp.where(feasible[origin, age] & boxes[k, origin, age], BOX, STAY_OUT)
+        nxt = jnp.where(action == BOX, jnp.array([1, 0]), jnp.array([origin, age + 1]))
+        return (nxt[0], nxt[1]), action
+
+    _, plan = jax.lax.scan(forward, (jnp.asarray(0), jnp.asarray(0)), jnp.arange(n))
+    stops = jnp.sum(plan)
+    t_pit = stops * table.stop_cost
+    return DPResult(t_total=t_total, t_drive=t_total - t_pit, t_pit=t_pit, plan=plan, stops=stops)
+
+
+def plan_policy_result(plan: jax.Array, table: LapTable, config: StrategyConfig) -> RaceResult:
+    """Race an open-loop plan (N,) through the env (checks the DP's bookkeeping against the env)."""
+    state = start_state()
+
+    def lap(carry, action):
+        state, over = carry
+        _, nxt, _, terminated, _, info = step(jax.random.PRNGKey(0), state, action, table, config)
+        nxt = jax.tree_util.tree_map(lambda old, new: jnp.where(over, old, new), state, nxt)
+        return (nxt, over | terminated), jnp.where(over, 0.0, info["lap_seconds"])
+
+    (final, _), lap_seconds = jax.lax.scan(lap, (state, jnp.asarray(False)), plan)
+    return RaceResult(final.race_time, final.dnf, final.stops, plan, lap_seconds)

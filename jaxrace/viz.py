@@ -1,0 +1,196 @@
+"""Pictures a person looks at: a GIF of one lap by the scripted expert, and a PNG map of the whole track.
+
+The GIF frames come from the same renderer as the observations (`RaceEnv.render`), only with a larger frame
+and a wider view; the lap time, fuel, tire and speed are written over them here. imageio and matplotlib are
+imported lazily (the `viz` extra), so the simulation never depends on them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxrace.sim import render
+from jaxrace.sim.env import EnvConfig, RaceEnv
+from jaxrace.sim.expert import expert_action, speed_profile
+
+
+@dataclass(frozen=True)
+class LapVideoConfig:
+    size: int = 256  # GIF frame size, pixels
+    view_metres: float = 96.0  # a wider view than the driver's 48 m, so a person sees the corners coming
+    texture_size: int = 2048  # finer map than training's, since a GIF pixel is smaller than a training one
+    frame_every: int = 5  # env steps per GIF frame (0.1 s at dt = 0.02: real time at 10 fps)
+    max_seconds: float = 120.0  # stop here even if the lap is not done (simulated time)
+
+
+def drive_expert_lap(seed: int, cfg: LapVideoConfig = LapVideoConfig()):
+    """One lap from a standing start by the scripted expert on the track of `seed`.
+
+    Returns (frames (T, H, W, 3) uint8, telemetry dict of (T,) arrays, env, state at reset, params). Frames stop
+    at the first one after the line is crossed (or at max_seconds).
+    """
+    env = RaceEnv(EnvConfig(num_cars=1, frame_size=cfg.size, view_metres=cfg.view_metres,
+                            texture_size=cfg.texture_size))
+    params = env.default_params(num_laps=2)  # not 1: a finisher stops at the line, and the GIF would too
+    _, state0 = jax.jit(env.reset)(jax.random.PRNGKey(seed), params)
+    profile = jax.jit(speed_profile)(state0.track, params)
+    steps_per_frame = cfg.frame_every
+    max_frames = int(math.ceil(cfg.max_seconds / float(params.race.dt) / steps_per_frame)) + 1
+    frames_per_call = 50  # host loop over jitted chunks: stop soon after the line, keep memory small
+
+    def advance_one_frame(state, key):
+        def one_step(state, k):
+            action = expert_action(state, params, profile)
+            _, state, _, _, _ = env.step(k, state, action, params)
+            return state, None
+
+        state, _ = jax.lax.scan(one_step, state, jax.random.split(key, steps_per_frame))
+        return state, _telemetry(env, state, params)
+
+    run = jax.jit(lambda state, key: jax.lax.scan(advance_one_frame, state, jax.random.split(key, frames_per_call)))
+    first = jax.device_get(jax.jit(lambda state: _telemetry(env, state, params))(state0))
+    chunks = [jax.tree_util.tree_map(lambda a: np.asarray(a)[None], first)]
+    state, key, count = state0, jax.random.PRNGKey(seed + 1), 1
+    while count < max_frames and not chunks[-1]["laps_done"][-1] >= 1:
+        key, k = jax.random.split(key)
+        state, tele = run(state, k)
+        chunks.append(jax.device_get(tele))
+        count += frames_per_call
+    tele = {k: np.concatenate([c[k] for c in chunks])[:max_frames] for k in chunks[0]}
+    done = np.flatnonzero(tele["laps_done"] >= 1)
+    end = int(done[0]) + 1 if done.size else len(tele["laps_done"])
+    tele = {k: v[:end] for k, v in tele.items()}
+    frames = tele.pop("frame")
+    return frames, tele, env, state0, params
+
+
+def _telemetry(env, state, params):
+    car, race, res = state.car, state.race, state.res
+    running = race.race_time[0] - race.lap_start_time[0]
+    return {
+        "frame": env.render(state, params)[0],
+        "race_time": race.race_time[0],
+        "lap_time": jnp.where(race.laps_done[0] >= 1, race.last_lap_time[0], running),
+        "laps_done": race.laps_done[0],
+        "fuel": res.fuel[0],
+        "tire": res.tire[0],
+        "speed": car.speed[0],
+    }
+
+
+def annotate(frames, tele, title: str = ""):
+    """Frames with a text box: lap, lap time, fuel, tire, speed (PIL, host side)."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    size = frames.shape[1]
+    font = ImageFont.load_default(size=max(9, size // 20))
+    out = []
+    for i, frame in enumerate(frames):
+        img = Image.fromarray(frame)
+        draw = ImageDraw.Draw(img)
+        done = tele["laps_done"][i] >= 1
+        lines = [
+            f"{title}lap {'1 done' if done else 1}  {_clock(tele['lap_time'][i])}",
+            f"fuel {100 * tele['fuel'][i]:.1f}%  tire {100 * tele['tire'][i]:.1f}%",
+            f"{3.6 * tele['speed'][i]:.0f} km/h",
+        ]
+        text = "\n".join(lines)
+        box = draw.multiline_textbbox((4, 3), text, font=font)
+        draw.rectangle((box[0] - 2, box[1] - 2, box[2] + 2, box[3] + 2), fill=(0, 0, 0))
+        draw.multiline_text((4, 3), text, font=font, fill=(255, 255, 255))
+        out.append(np.asarray(img))
+    return np.stack(out)
+
+
+def _clock(seconds: float) -> str:
+    return f"{int(seconds // 60)}:{seconds % 60:05.2f}"
+
+
+def write_gif(path, frames, fps: float) -> None:
+    import imageio.v3 as iio
+
+    iio.imwrite(path, frames, extension=".gif", duration=1000.0 / fps, loop=0)
+
+
+def write_track_map(path, track, texture: render.TrackTexture, texel: float, title: str = "") -> None:
+    """Top-down PNG of the whole track: the rendered map, the pit section and box, the line and direction."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    track = jax.device_get(track)
+    rgb = np.asarray(render.texture_rgb(texture))
+    origin = np.asarray(texture.origin)
+    size = rgb.shape[0]
+    extent = (origin[0], origin[0] + size * texel, origin[1], origin[1] + size * texel)
+    xy, s = np.asarray(track.xy), np.asarray(track.s)
+    lo, hi = xy.min(0) - 25.0, xy.max(0) + 25.0
+
+    fig, ax = plt.subplots(figsize=(8, 8 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1.0) + 0.4))
+    ax.imshow(rgb[::-1], extent=extent, interpolation="nearest")  # row 0 is the lowest y
+    pit = (s >= float(track.pit_start)) & (s <= float(track.pit_end))
+    ax.plot(xy[pit, 0], xy[pit, 1], color="orange", lw=3, alpha=0.8, label="pit section")
+    box = int(np.argmin(np.abs(s - float(track.pit_box))))
+    ax.plot(*xy[box], marker="s", ms=9, color="gold", mec="black", ls="", label="pit box")
+    ax.plot(*xy[0], marker="o", ms=9, color="white", mec="black", ls="", label="start / finish")
+    k = max(1, len(xy) // 40)  # direction of travel, a little after the line
+    ax.annotate("", xy=xy[3 * k], xytext=xy[k], arrowprops=dict(arrowstyle="->", color="black", lw=2))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or f"track, {float(track.length):.0f} m")
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def render_command(args) -> dict:
+    """`jaxrace render`: the lap GIF and, with --map, the track map PNG."""
+    from jaxrace.cli import UsageError
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".gif":
+        raise UsageError(f"--out must be a .gif file, got {args.out!r}")
+    if args.map is not None and Path(args.map).suffix.lower() != ".png":
+        raise UsageError(f"--map must be a .png file, got {args.map!r}")
+    if args.size < 32:
+        raise UsageError(f"--size must be at least 32, got {args.size}")
+    if not args.view > 0 or not args.max_seconds > 0:
+        raise UsageError("--view and --max-seconds must be > 0")
+    if args.texture < 64 or args.texture & (args.texture - 1):
+        raise UsageError(f"--texture must be a power of two >= 64, got {args.texture}")
+    for p in (out, Path(args.map) if args.map else None):
+        if p is not None and not p.parent.exists():
+            raise UsageError(f"folder {str(p.parent)!r} does not exist")
+    cfg = LapVideoConfig(size=args.size, view_metres=args.view, texture_size=args.texture,
+                         frame_every=args.every, max_seconds=args.max_seconds)
+    frames, tele, env, state0, params = drive_expert_lap(args.seed, cfg)
+    fps = 1.0 / (float(params.race.dt) * cfg.frame_every)
+    write_gif(out, annotate(frames, tele, title=f"seed {args.seed}  "), fps)
+    result = {
+        "gif": str(out),
+        "frames": int(len(frames)),
+        "lap_completed": bool(tele["laps_done"][-1] >= 1),
+        "lap_time_s": float(tele["lap_time"][-1]),
+        "fuel_left": float(tele["fuel"][-1]),
+        "tire_left": float(tele["tire"][-1]),
+        "track_length_m": float(state0.track.length),
+    }
+    if args.map:
+        texel = render.texel_metres(env.config.track, env.config.render_config)
+        write_track_map(args.map, state0.track, state0.texture, texel,
+                        title=f"seed {args.seed}: {float(state0.track.length):.0f} m lap, "
+                              f"pit section {float(state0.track.pit_end - state0.track.pit_start):.0f} m")
+        result["map"] = str(args.map)
+    print(f"wrote {out} ({result['frames']} frames, lap {_clock(result['lap_time_s'])}"
+          + (f"), {args.map}" if args.map else ")"))
+    return result
