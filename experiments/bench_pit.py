@@ -17,7 +17,7 @@ import json
 import sys
 import time
 
-from jaxrace.learn import pit_train
+from jaxrace import pit_train
 from jaxrace.train_cli import train_and_compare
 
 

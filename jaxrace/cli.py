@@ -72,6 +72,21 @@ def _add_render(sub) -> None:
     p.set_defaults(run="jaxrace.viz:render_command")
 
 
+def _add_calibrate(sub) -> None:
+    from jaxrace.calibrate_cli import DEFAULT_FUEL, DEFAULT_TIRE
+
+    p = sub.add_parser("calibrate", help="measure the strategist's lap table (lap time, fuel, wear) on the full env")
+    p.add_argument("--tracks", type=positive_int, default=8, help="procedural tracks to average over")
+    p.add_argument("--seed", type=non_negative_int, default=1000, help="key seed of the track pool")
+    p.add_argument("--fuel-grid", default=DEFAULT_FUEL, help="fuel levels at lap start (comma-separated)")
+    p.add_argument("--tire-grid", default=DEFAULT_TIRE, help="tire levels at lap start (comma-separated)")
+    p.add_argument("--mode", choices=["physical", "paper"], default="physical", help="resource model")
+    p.add_argument("--out", default="runs/lap_table.json", help="JSON to write (read by train pit --table)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(run="jaxrace.calibrate_cli:run_calibrate")
+
+
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train a layer (pit: the strategist), export it, report T_total")
     p.add_argument("layer", choices=["pit"], help="which layer to train (driver and all come later)")
@@ -84,6 +99,9 @@ def _add_train(sub) -> None:
                    help="race_time: minus the seconds of each lap; paper: Eq. 5 as printed; "
                    "paper_prose: Eq. 5 with pit/continue swapped as the paper's text (and seed code) read")
     p.add_argument("--updates", type=positive_int, default=None, help="override the preset's PPO updates")
+    p.add_argument("--table", default="expert",
+                   help="lap table: 'expert' (packaged, measured on the full env), 'synthetic', or a JSON "
+                   "written by `jaxrace calibrate`")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(run="jaxrace.train_cli:run_train")
 
@@ -96,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_bench(sub)
+    _add_calibrate(sub)
     _add_render(sub)
     _add_train(sub)
     return parser

@@ -1,11 +1,12 @@
 """`jaxrace train pit`: train the strategist over vmapped seeds, export the best seed, report T_total.
 
-Face layer: flags, the progress bar and files live here; the training itself is jaxrace.learn.pit_train.
+Face layer: flags, the progress bar and files live here; the training itself is jaxrace.pit_train.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -43,12 +44,14 @@ def _train_pit(args, npz_path: Path) -> dict:
     import numpy as np
 
     from jaxrace import export
-    from jaxrace.learn import pit_train
+    from jaxrace import pit_train
 
     config = pit_train.preset(args.preset, args.reward)
     if args.updates is not None:
         config = dataclasses.replace(config, num_updates=args.updates)
-    result, params = train_and_compare(config, seeds=args.seeds, seed=args.seed)
+    table, table_name = load_table(args.table)
+    result, params = train_and_compare(config, seeds=args.seeds, seed=args.seed, table=table)
+    result["lap_table"] = table_name
     result.update({"layer": "pit", "preset": args.preset, "reward": args.reward})
     best = result["best_seed_index"]
     metadata = {
@@ -71,6 +74,23 @@ def _train_pit(args, npz_path: Path) -> dict:
     return result
 
 
+def load_table(spec: str):
+    """--table: 'expert' (the packaged table measured on the full env), 'synthetic', or a calibrate JSON."""
+    from jaxrace import strategy
+
+    if spec == "expert":
+        return strategy.default_lap_table(), f"expert (packaged {strategy.DEFAULT_TABLE})"
+    if spec == "synthetic":
+        return strategy.synthetic_lap_table(), "synthetic (analytic stand-in)"
+    path = Path(spec)
+    if not path.is_file():
+        raise UsageError(f"--table must be 'expert', 'synthetic' or a JSON from `jaxrace calibrate`; no file {path}")
+    try:
+        return strategy.lap_table_from_dict(json.loads(path.read_text())["table"]), str(path)
+    except (ValueError, KeyError, TypeError) as err:  # JSONDecodeError is a ValueError
+        raise UsageError(f"{path} is not a lap table: {err}") from None
+
+
 def train_and_compare(config, seeds: int = 8, seed: int = 0, table=None, progress: bool = True):
     """Train `seeds` strategists at once, race them and the references; returns (report, seed params).
 
@@ -81,10 +101,10 @@ def train_and_compare(config, seeds: int = 8, seed: int = 0, table=None, progres
     import numpy as np
     from tqdm import tqdm
 
-    from jaxrace.learn import pit_train, strategy
+    from jaxrace import pit_train, strategy
 
     start = time.perf_counter()
-    table = strategy.synthetic_lap_table() if table is None else table
+    table = strategy.default_lap_table() if table is None else table
     init, run = pit_train.make_train_parts(config)
     chunk = _chunk_size(config.num_updates)
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
@@ -157,7 +177,7 @@ def train_and_compare(config, seeds: int = 8, seed: int = 0, table=None, progres
         "wall_s": wall_s,
         "env_steps": config.total_steps * seeds,
         "steps_per_s": config.total_steps * seeds / train_s,
-        "lap_table": "synthetic (analytic stand-in)",
+        "lap_table": "given",
     }
     return report, params
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from jaxrace import cli, export
-from jaxrace.learn import pit_train, ppo, strategy
-from jaxrace.learn.networks import PitMLP
+from jaxrace import pit_train, ppo, strategy
+from jaxrace.networks import PitMLP
 
 TINY = pit_train.PitTrainConfig(
     num_envs=32, num_steps=10, num_updates=4, hidden=(8,),
@@ -92,7 +92,7 @@ def test_cli_trains_exports_and_reports(tmp_path, capsys):
     params, meta = export.load_params(tmp_path / "pit.npz", template=template)
     assert meta["network"]["hidden"] == list(config.hidden) and meta["seeds"] == 2
     assert meta["config"]["env"]["reward_mode"] == "race_time"
-    result = pit_train.evaluate(config, params, strategy.synthetic_lap_table())
+    result = pit_train.evaluate(config, params, strategy.default_lap_table())
     assert float(result.t_total) == pytest.approx(min(report["learned_per_seed"]), rel=1e-6)
 
 
@@ -101,7 +101,7 @@ def test_cli_trains_exports_and_reports(tmp_path, capsys):
 @pytest.mark.parametrize("reward", ["race_time"])
 def test_fast_preset_reaches_dp_over_eight_seeds(reward):
     config = pit_train.preset("fast", reward)
-    table = strategy.synthetic_lap_table()
+    table = strategy.default_lap_table()
     runner, _ = jax.jit(jax.vmap(pit_train.make_train(config)))(jax.random.split(jax.random.PRNGKey(7), 8))
     races = jax.jit(lambda p: pit_train.compare(config, p, table))(runner.train_state.params)
     learned = float(np.mean(races["learned"].t_total))

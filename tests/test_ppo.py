@@ -11,9 +11,9 @@ import pytest
 from flax import struct
 from flax.training.train_state import TrainState
 
-from jaxrace.learn import ppo
-from jaxrace.learn.distributions import categorical, squashed_gaussian
-from jaxrace.learn.networks import PitMLP
+from jaxrace import ppo
+from jaxrace.distributions import categorical, squashed_gaussian
+from jaxrace.networks import PitMLP
 
 
 # ------------------------------------------------------------------------------------------------- GAE

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from jaxrace.sim import calibrate, reference
+from jaxrace import reference
+from jaxrace.sim import calibrate
 from jaxrace.sim import track as tracks
 from jaxrace.sim.car import GRAVITY
 from jaxrace.sim.env import EnvConfig, RaceEnv

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrace.learn import strategy as S
+from jaxrace import strategy as S
 
 CONFIG = S.StrategyConfig()
 

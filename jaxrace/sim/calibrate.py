@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxrace.sim import expert
+from jaxrace.sim import expert, resources
 from jaxrace.sim import track as tracks
 
 RUN_UP = 150.0  # m before the line
@@ -20,11 +20,13 @@ def _place_before_line(env, track, params, fuel, tire, run_up):
     _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
     profile = expert.speed_profile(track, params)
     xy, heading, idx = tracks.point_at(track, jnp.full((1,), -run_up))
-    speed = profile[idx]
+    res = state.res.replace(fuel=jnp.full((1,), fuel), tire=jnp.full((1,), tire))
+    # the expert's own pace on this set: launching a worn set at the fresh-tire speed puts it off the road
+    grip, _, _ = resources.car_effects(res, env.config.resource_mode, params.car.mass, params.resources)
+    speed = profile[idx] * jnp.sqrt(grip)
     car = state.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading, speed=speed)
     s, lateral, index, _ = jax.vmap(tracks.project, (None, 0))(track, xy)
     race = state.race.replace(progress=jnp.full((1,), -run_up), s=s, lateral=lateral, index=index)
-    res = state.res.replace(fuel=jnp.full((1,), fuel), tire=jnp.full((1,), tire))
     return state.replace(car=car, race=race, res=res), profile
 
 

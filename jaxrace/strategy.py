@@ -15,6 +15,9 @@ clock (so T_total of a DNF = time so far + penalty) and the episode terminates.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib.resources
+import json
 
 import jax
 import jax.numpy as jnp
@@ -99,6 +102,35 @@ def synthetic_lap_table(points: int = 21) -> LapTable:
     tire_used = 0.115 + 0.02 * fuel + 0.03 * cliff  # ... and wears a little more; a worn tire slides more
     return LapTable(grid, grid, lap_time, fuel_used, tire_used, pit_loss=jnp.asarray(5.0),
                     pit_time=jnp.asarray(15.0))
+
+
+TABLE_FIELDS = ("fuel_grid", "tire_grid", "lap_time", "fuel_used", "tire_used", "pit_loss", "pit_time")
+DEFAULT_TABLE = "lap_table_expert.json"  # packaged with jaxrace: measured by `jaxrace calibrate`
+
+
+def lap_table_from_dict(fields: dict) -> LapTable:
+    """A validated LapTable from plain numbers (a `jaxrace calibrate` JSON, or measure_lap_grid's output)."""
+    missing = [name for name in TABLE_FIELDS if name not in fields]
+    if missing:
+        raise ValueError(f"lap table lacks {missing}")
+    # validated as numpy first: this may run while a caller's jit traces, where jnp arrays are abstract
+    validate_lap_table(LapTable(**{name: np.asarray(fields[name], np.float32) for name in TABLE_FIELDS}))
+    return LapTable(**{name: jnp.asarray(fields[name], jnp.float32) for name in TABLE_FIELDS})
+
+
+def lap_table_to_dict(table: LapTable) -> dict:
+    return {name: np.asarray(getattr(table, name)).tolist() for name in TABLE_FIELDS}
+
+
+def default_lap_table() -> LapTable:
+    """The table measured on the full env with the scripted expert (see jaxrace/data/README.md)."""
+    return lap_table_from_dict(_packaged_table())
+
+
+@functools.cache
+def _packaged_table() -> dict:
+    text = importlib.resources.files("jaxrace.data").joinpath(DEFAULT_TABLE).read_text()
+    return json.loads(text)["table"]
 
 
 # ------------------------------------------------------------------------------------------ strategy env

@@ -14,9 +14,9 @@ import jax.numpy as jnp
 from flax import struct
 from flax.training.train_state import TrainState
 
-from jaxrace.learn import ppo, strategy
-from jaxrace.learn.distributions import categorical
-from jaxrace.learn.networks import PitMLP
+from jaxrace import ppo, strategy
+from jaxrace.distributions import categorical
+from jaxrace.networks import PitMLP
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +103,7 @@ def make_train_parts(config: PitTrainConfig):
     optimizer = ppo.make_optimizer(config.ppo, config.num_updates)
 
     def init(key: jax.Array, table: strategy.LapTable | None = None) -> Runner:
-        table = strategy.synthetic_lap_table() if table is None else table
+        table = strategy.default_lap_table() if table is None else table
         k_net, k_env, k_run = jax.random.split(key, 3)
         params = network.init(k_net, jnp.zeros((env_config.obs_dim,), jnp.float32))
         train_state = TrainState.create(apply_fn=network.apply, params=params, tx=optimizer)

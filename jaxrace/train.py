@@ -26,9 +26,9 @@ import optax
 from flax import struct
 from flax.training.train_state import TrainState
 
-from jaxrace.learn import ppo
-from jaxrace.learn.distributions import squashed_gaussian
-from jaxrace.learn.driver_net import Critic, DriverActor, ResetLSTM, from_env_action, to_env_action
+from jaxrace import ppo
+from jaxrace.distributions import squashed_gaussian
+from jaxrace.networks import Critic, DriverActor, ResetLSTM, from_env_action, to_env_action
 from jaxrace.sim import expert
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
