@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     sb3 = sb3_steps_per_s()
 
     head = rows[0]["t_total"]
-    print(f"pit strategist, {args.seeds} seeds, lap table measured on the full env with the expert (jaxrace/data), 10-lap race")
+    print(f"pit strategist, {args.seeds} seeds, lap table measured with the expert (jaxrace/data), 10-lap race")
     print(f"  references: DP optimum {head['dp_optimal']:.2f} s | best threshold {head['best_threshold']:.2f} s "
           f"| seed rule {head['seed_rule']:.2f} s | never pit {head['never_pit']:.2f} s (DNF)")
     print(f"  {'preset/reward':<22}{'T_total':>9}{'gap DP':>9}{'stops':>7}{'steps/s':>12}{'compile':>9}"

@@ -126,7 +126,16 @@ def _resolve(target: str):
     return getattr(module, func_name)
 
 
+def _enable_compile_cache() -> None:
+    """Compiled XLA programs persist across runs (before jax is imported; JAX_COMPILATION_CACHE_DIR wins)."""
+    import os
+
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.expanduser("~/.cache/jaxrace/jax"))
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+
+
 def main(argv=None) -> int:
+    _enable_compile_cache()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.version:
@@ -151,4 +160,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m jaxrace.cli`: run the imported module's main, so UsageError raised in faces (which import
+    # jaxrace.cli) is the class main catches, not a second copy in __main__
+    from jaxrace.cli import main as _main
+
+    sys.exit(_main())

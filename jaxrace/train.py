@@ -247,7 +247,7 @@ class DriverTrainer:
 
     # ----------------------------------------------------------------------------------------- chunks
     def make_chunk(self, imitation: bool = False):
-        """A jitted function running `updates_per_chunk` updates: (runner, env_params, profiles) -> (runner, metrics)."""
+        """Jitted `updates_per_chunk` updates: (runner, env_params, profiles) -> (runner, metrics)."""
         cfg = self.config
         ppo_cfg = cfg.ppo if not imitation else dataclasses.replace(cfg.ppo, num_epochs=2)
 

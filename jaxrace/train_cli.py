@@ -43,8 +43,7 @@ def _train_pit(args, npz_path: Path) -> dict:
     import jax
     import numpy as np
 
-    from jaxrace import export
-    from jaxrace import pit_train
+    from jaxrace import export, pit_train
 
     config = pit_train.preset(args.preset, args.reward)
     if args.updates is not None:

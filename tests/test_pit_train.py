@@ -10,8 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrace import cli, export
-from jaxrace import pit_train, ppo, strategy
+from jaxrace import cli, export, pit_train, ppo, strategy
 from jaxrace.networks import PitMLP
 
 TINY = pit_train.PitTrainConfig(
