@@ -9,7 +9,7 @@ export JAX_COMPILATION_CACHE_DIR ?= $(HOME)/.cache/jaxrace/jax
 comma := ,
 STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: help install test test-all lint bench clean
+.PHONY: help install train test test-all lint bench clean
 
 help:  ## list targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
@@ -23,6 +23,9 @@ $(VENV)/.installed-%: $(VENV)/bin/python pyproject.toml requirements/constraints
 	touch $@
 
 install: $(STAMP)  ## create .venv with the pinned dependency set
+
+train: $(STAMP)  ## train the default config (driver, lap table on it, strategist) into runs/default (~40 min)
+	$(VENV)/bin/jaxrace train all --out runs/default --force
 
 test: $(STAMP)  ## run the default test suite (fast, small configs)
 	$(PY) -m pytest -n 2 --dist loadfile

@@ -36,50 +36,80 @@ def run_calibrate(args) -> dict:
     if out.parent.exists() and not out.parent.is_dir():
         raise UsageError(f"{out.parent} is not a directory")
 
+    report = measure_table(fuel_grid, tire_grid, tracks=args.tracks, seed=args.seed, mode=args.mode,
+                           driver=getattr(args, "driver", None))
+    write_table(out, report)
+    if not args.json:
+        _print_grid(report, out)
+    return {k: v for k, v in report.items() if k != "versions"} | {"out": str(out)}
+
+
+def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mode: str = "physical",
+                  driver=None) -> dict:
+    """Measure a lap table with the expert, or with a driver export (its greedy pixel policy)."""
     import jax
     import numpy as np
 
     from jaxrace import export, strategy
     from jaxrace.sim import calibrate
-    from jaxrace.sim import track as tracks
+    from jaxrace.sim import track as track_lib
     from jaxrace.sim.env import EnvConfig, RaceEnv
 
-    env = RaceEnv(EnvConfig(resource_mode=args.mode))
+    make_policy, repeat, env_config = None, 1, EnvConfig(resource_mode=mode)
+    if driver is not None:
+        from jaxrace import evaluate
+        from jaxrace.race_cli import load_driver
+
+        actor, actor_params, meta = load_driver(Path(driver).with_suffix(""))
+        env_config = EnvConfig(resource_mode=mode, frame_size=meta["env"]["frame_size"],
+                               view_metres=meta["env"]["view_metres"])
+        repeat = meta["env"]["action_repeat"]
+        make_policy = lambda: evaluate.driver_policy(actor, actor_params)
+    env = RaceEnv(env_config)
     params = env.default_params()
-    pool = tracks.generate_pool(jax.random.PRNGKey(args.seed), args.tracks, env.config.track)
+    pool = track_lib.generate_pool(jax.random.PRNGKey(seed), tracks, env.config.track)
     start = time.perf_counter()
-    measure = jax.jit(lambda pool: calibrate.measure_lap_grid(env, params, pool, fuel_grid, tire_grid))
+    measure = jax.jit(lambda pool: calibrate.measure_lap_grid(env, params, pool, fuel_grid, tire_grid,
+                                                              make_policy=make_policy, repeat=repeat))
     grid = jax.tree_util.tree_map(np.asarray, measure(pool))
     wall_s = time.perf_counter() - start
-    table = strategy.lap_table_from_dict(grid)  # validates: a bad measurement fails here, before writing
-    report = {
+    if not grid["completed"].any():
+        raise UsageError("the driver completed no flying lap on any track: there is no lap table to measure")
+    try:
+        table = strategy.lap_table_from_dict(grid)  # validates: a bad measurement fails here, before writing
+    except ValueError as err:
+        raise UsageError(f"the measured lap table is not usable ({err})") from None
+    return {
         "format": "jaxrace-lap-table/1",
-        "driver": "expert",
-        "resource_mode": args.mode,
-        "track_key_seed": args.seed,
-        "tracks": args.tracks,
+        "driver": "expert" if driver is None else str(driver),
+        "resource_mode": mode,
+        "track_key_seed": seed,
+        "tracks": tracks,
         "lap_length_m": float(grid["lap_length"]),
         "completed_fraction": grid["completed"].tolist(),
         "table": strategy.lap_table_to_dict(table),
         "versions": export.versions(),
         "wall_s": wall_s,
     }
+
+
+def write_table(out: Path, report: dict) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(json.dumps(report, indent=1) + "\n")
     tmp.replace(out)
-    if not args.json:
-        _print_grid(grid, wall_s, out)
-    return {k: v for k, v in report.items() if k != "versions"} | {"out": str(out)}
 
 
-def _print_grid(grid, wall_s: float, out: Path) -> None:
-    tires = grid["tire_grid"]
-    print(f"lap time (s), expert flying laps, mean over tracks; rows fuel, columns tire  [{wall_s:.1f} s]")
-    print("fuel\\tire " + "".join(f"{w:>8.2f}" for w in tires))
-    for f, row in zip(grid["fuel_grid"], grid["lap_time"]):
-        print(f"{f:>9.2f} " + "".join(f"{t:>8.2f}" for t in row))
-    print(f"fuel per lap {grid['fuel_used'].min():.3f}-{grid['fuel_used'].max():.3f}, "
-          f"tire per lap {grid['tire_used'].min():.3f}-{grid['tire_used'].max():.3f}, "
-          f"pit lane loss {float(grid['pit_loss']):.2f} s + {float(grid['pit_time']):.0f} s stop")
+def _print_grid(report: dict, out: Path) -> None:
+    import numpy as np
+
+    t = {k: np.asarray(v) for k, v in report["table"].items()}
+    print(f"lap time (s), flying laps of {report['driver']}, mean over {report['tracks']} tracks; rows fuel, "
+          f"columns tire  [{report['wall_s']:.1f} s]")
+    print("fuel\\tire " + "".join(f"{w:>8.2f}" for w in t["tire_grid"]))
+    for f, row in zip(t["fuel_grid"], t["lap_time"]):
+        print(f"{f:>9.2f} " + "".join(f"{x:>8.2f}" for x in row))
+    print(f"fuel per lap {t['fuel_used'].min():.3f}-{t['fuel_used'].max():.3f}, "
+          f"tire per lap {t['tire_used'].min():.3f}-{t['tire_used'].max():.3f}, "
+          f"pit lane loss {float(t['pit_loss']):.2f} s + {float(t['pit_time']):.0f} s stop")
     print(f"wrote {out}")

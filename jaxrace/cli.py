@@ -81,6 +81,7 @@ def _add_calibrate(sub) -> None:
     p.add_argument("--fuel-grid", default=DEFAULT_FUEL, help="fuel levels at lap start (comma-separated)")
     p.add_argument("--tire-grid", default=DEFAULT_TIRE, help="tire levels at lap start (comma-separated)")
     p.add_argument("--mode", choices=["physical", "paper"], default="physical", help="resource model")
+    p.add_argument("--driver", default=None, help="measure with this driver export (default: the scripted expert)")
     p.add_argument("--out", default="runs/lap_table.json", help="JSON to write (read by train pit --table)")
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -88,22 +89,42 @@ def _add_calibrate(sub) -> None:
 
 
 def _add_train(sub) -> None:
-    p = sub.add_parser("train", help="train a layer (pit: the strategist), export it, report T_total")
-    p.add_argument("layer", choices=["pit"], help="which layer to train (driver and all come later)")
-    p.add_argument("--seeds", type=positive_int, default=8, help="seeds trained at once (vmapped)")
+    p = sub.add_parser("train", help="train a layer: the driver, the pit strategist, or both (all)")
+    p.add_argument("layer", choices=["driver", "pit", "all"],
+                   help="driver: the CNN-LSTM from pixels; pit: the strategist; all: driver, then calibrate the "
+                   "lap table on it, then the strategist")
     p.add_argument("--seed", type=non_negative_int, default=0, help="base random seed")
-    p.add_argument("--out", default="runs", help="directory for LAYER.npz + LAYER.json")
-    p.add_argument("--force", action="store_true", help="replace existing files in --out")
-    p.add_argument("--preset", choices=["fast", "paper"], default="fast", help="hyperparameters")
-    p.add_argument("--reward", choices=["race_time", "paper", "paper_prose"], default="race_time",
-                   help="race_time: minus the seconds of each lap; paper: Eq. 5 as printed; "
-                   "paper_prose: Eq. 5 with pit/continue swapped as the paper's text (and seed code) read")
+    p.add_argument("--out", default=None, help="run directory (default runs/LAYER, make train: runs/default)")
+    p.add_argument("--force", action="store_true", help="replace existing exports in --out")
+    p.add_argument("--preset", default=None,
+                   help="driver: default | small | tiny (default: default); pit: fast | paper (default: fast)")
     p.add_argument("--updates", type=positive_int, default=None, help="override the preset's PPO updates")
-    p.add_argument("--table", default="expert",
-                   help="lap table: 'expert' (packaged, measured on the full env), 'synthetic', or a JSON "
-                   "written by `jaxrace calibrate`")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    pit = p.add_argument_group("pit")
+    pit.add_argument("--seeds", type=positive_int, default=8, help="strategist seeds trained at once (vmapped)")
+    pit.add_argument("--reward", choices=["race_time", "paper", "paper_prose"], default="race_time",
+                     help="race_time: minus the seconds of each lap; paper: Eq. 5 as printed; "
+                     "paper_prose: Eq. 5 with pit/continue swapped as the paper's text (and seed code) read")
+    pit.add_argument("--table", default="expert",
+                     help="lap table: 'expert' (packaged, measured on the full env), 'synthetic', or a JSON "
+                     "written by `jaxrace calibrate`")
+    drv = p.add_argument_group("driver")
+    drv.add_argument("--imitation-updates", type=non_negative_int, default=None,
+                     help="override the preset's imitation (warm-start) updates")
+    drv.add_argument("--envs", type=positive_int, default=None, help="override the preset's env batch")
+    drv.add_argument("--devices", type=positive_int, default=1,
+                     help="CPU host devices to shard the env batch over (1 measured faster, bench_train.py)")
+    drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
     p.set_defaults(run="jaxrace.train_cli:run_train")
+
+
+def _add_race(sub) -> None:
+    p = sub.add_parser("race", help="race an exported driver on held-out tracks; lap times against the limit")
+    p.add_argument("--driver", required=True, help="driver export (driver.npz, from `jaxrace train driver`)")
+    p.add_argument("--seeds", default="1000-1019", help="track seeds, e.g. 1000-1019 or 3,5,8")
+    p.add_argument("--laps", type=positive_int, default=3, help="laps per race")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(run="jaxrace.race_cli:run_race")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -115,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_bench(sub)
     _add_calibrate(sub)
+    _add_race(sub)
     _add_render(sub)
     _add_train(sub)
     return parser
@@ -134,10 +156,22 @@ def _enable_compile_cache() -> None:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
 
+def _request_host_devices(count: int) -> None:
+    """Split the CPU into `count` XLA host devices (each runs on its own core) before jax starts.
+    Has no effect once jax has initialised its backends (e.g. under pytest): the run then uses what exists."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if count > 1 and "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+
+
 def main(argv=None) -> int:
     _enable_compile_cache()
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "layer", None) in ("driver", "all"):
+        _request_host_devices(args.devices)
     if args.version:
         from jaxrace import __version__
 

@@ -21,8 +21,8 @@ PRESETS = ("default", "small", "tiny")
 
 def driver_preset(name: str):
     """default: what `make train` runs (~40 min on 2 cores); small: a few minutes; tiny: seconds (tests)."""
-    from jaxrace.train import DriverConfig
     from jaxrace.ppo import PPOConfig
+    from jaxrace.train import DriverConfig
 
     if name == "default":
         return DriverConfig()
@@ -65,8 +65,7 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
     import numpy as np
     from tqdm import tqdm
 
-    from jaxrace import export, train
-    from jaxrace import viz
+    from jaxrace import export, train, viz
 
     start = time.perf_counter()
     trainer = train.make_trainer(config)
@@ -82,14 +81,14 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
     metrics_path.write_text("")
     history = []
     decisions_per_update = config.num_envs * config.num_steps
-    compile_s = 0.0
+    compile_s = chunk_s = 0.0
     total = sum(n for _, n, _ in phases)
     bar = tqdm(total=total, desc="train driver", unit="update", file=sys.stderr, disable=quiet)
     done_updates = 0
     for phase, n_updates, imitation in phases:
         if n_updates == 0:
             continue
-        runner = trainer.with_optimizer(runner, imitation=imitation)
+        runner = train.shard_runner(trainer.with_optimizer(runner, imitation=imitation), mesh_devices)
         chunk = trainer.make_chunk(imitation=imitation)
         t0 = time.perf_counter()
         compiled = chunk.lower(runner, env_params, profiles, 0).compile()
@@ -98,8 +97,12 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
         for index in range(n_chunks):
             t0 = time.perf_counter()
             runner, metrics = compiled(runner, env_params, profiles, index)
+            # XLA may hand some leaves back laid out differently (e.g. empty arrays): re-place them so the
+            # next call matches the compiled input shardings (a no-op for leaves already in place)
+            runner = train.shard_runner(runner, mesh_devices)
             metrics = jax.tree_util.tree_map(lambda x: np.asarray(x).mean(), metrics)  # blocks
             wall = time.perf_counter() - t0
+            chunk_s += wall
             done_updates += config.updates_per_chunk
             row = {"phase": phase, "update": done_updates,
                    "decisions": done_updates * decisions_per_update,
@@ -113,11 +116,11 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
             bar.update(config.updates_per_chunk)
             bar.set_postfix(phase=phase, sps=f"{row['decisions_per_s']:.0f}", ret=f"{row['episode_return']:.1f}",
                             laps=f"{row['laps']:.0f}", lap_s=f"{row['lap_time']:.1f}", crash=f"{row['crash_rate']:.2f}")
+        if imitation and config.num_updates:  # keep the warm start: the report races it beside the final driver
+            _export_actor(export, out / "driver_imitation", runner, config, seed)
     bar.close()
-    train_s = time.perf_counter() - start - compile_s
-    actor_params = jax.tree_util.tree_map(np.asarray, runner.train_state.params["actor"])
-    metadata = driver_metadata(config, seed)
-    npz, meta = export.save_params(out / "driver", actor_params, metadata, force=True)
+    train_s = chunk_s  # the compiled chunks alone (decisions/s is measured over these)
+    npz, meta = _export_actor(export, out / "driver", runner, config, seed)
     viz.write_training_curve(out / "curve.png", history)
     report = {
         "out": {"params": str(npz), "metadata": str(meta), "metrics": str(metrics_path),
@@ -128,6 +131,7 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
         "devices": len(mesh_devices),
         "compile_s": compile_s,
         "train_s": train_s,
+        "wall_s": time.perf_counter() - start,
         "decisions_per_s": done_updates * decisions_per_update / max(train_s, 1e-9),
         "final": history[-1] if history else None,
     }
@@ -136,8 +140,19 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
 
         report["race"] = race_seeds(out / "driver", list(eval_seeds), laps=3, quiet=quiet)
         (out / "race.json").write_text(json.dumps(report["race"], indent=1) + "\n")
+        if (out / "driver_imitation.npz").is_file():
+            report["race_imitation_only"] = race_seeds(out / "driver_imitation", list(eval_seeds), laps=3,
+                                                       quiet=quiet)
     (out / "train.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     return report
+
+
+def _export_actor(export, stem: Path, runner, config, seed: int):
+    import jax
+    import numpy as np
+
+    actor_params = jax.tree_util.tree_map(np.asarray, runner.train_state.params["actor"])
+    return export.save_params(stem, actor_params, driver_metadata(config, seed), force=True)
 
 
 def driver_metadata(config, seed: int) -> dict:
@@ -159,3 +174,69 @@ def _checkpoint(export, out: Path, runner, config, seed: int, row: dict) -> None
 
     params = jax.tree_util.tree_map(np.asarray, runner.train_state.params)
     export.save_params(out / "checkpoint", params, {**driver_metadata(config, seed), "at": row}, force=True)
+
+
+def run_train_all(args) -> dict:
+    """`jaxrace train all` (what `make train` runs): the driver, then the lap table measured with it, then the
+    strategist trained on that table, and a short race report, all in one run directory."""
+    from jaxrace import pit_train
+    from jaxrace.calibrate_cli import DEFAULT_FUEL, DEFAULT_TIRE, measure_table, parse_levels, write_table
+    from jaxrace.train_cli import train_pit_to
+
+    out = Path(args.out)
+    driver = run_train_driver(args)
+    table_path = out / "lap_table.json"
+    print("measuring the lap table with the trained driver ...", file=sys.stderr)
+    try:
+        table_report = measure_table(parse_levels(DEFAULT_FUEL, "fuel"), parse_levels(DEFAULT_TIRE, "tire"),
+                                     driver=out / "driver")
+        table_source = str(table_path)
+    except UsageError as err:
+        # a driver too weak to lap every grid point leaves no usable table: fall back to the expert's, and say so
+        print(f"  {err}; the strategist uses the packaged expert table instead", file=sys.stderr)
+        table_report, table_source = None, "expert"
+    if table_report is not None:
+        write_table(table_path, table_report)
+    pit = train_pit_to(out, pit_train.preset("fast"), table_spec=table_source, seeds=8, seed=args.seed,
+                       preset="fast", reward="race_time", force=True, quiet=args.json)
+    report = {"driver": driver, "lap_table": table_source, "pit": pit}
+    (out / "report.md").write_text(race_report_markdown(report))
+    if not args.json:
+        print((out / "report.md").read_text())
+    return report
+
+
+def race_report_markdown(report: dict) -> str:
+    d, p = report["driver"], report["pit"]
+    t = p["t_total"]
+
+    def fmt(x, spec=".2f"):
+        return "n/a" if x is None else format(x, spec)
+
+    def race_line(name, race):
+        if not race:
+            return f"- {name}: not raced"
+        return (f"- {name}: laps completed {100 * race['completion_rate']:.1f} % ({race['crashes']} crashes in "
+                f"{race['tracks']} races of {race['laps_per_race']} laps), mean flying lap "
+                f"{fmt(race['mean_lap_time_s'])} s, limit {fmt(race['limit_lap_time_s'])} s, "
+                f"ratio {fmt(race['lap_time_ratio'], '.3f')}")
+
+    seeds = (d.get("race") or {}).get("seeds")
+    lines = [
+        "# jaxrace run report",
+        "",
+        "## Driver (CNN-LSTM from pixels)",
+        f"- {d['updates']} updates, {d['decisions']:,} decisions (action repeat {d['action_repeat']}), "
+        f"{fmt(d['decisions_per_s'], ',.0f')} decisions/s, compile {d['compile_s']:.1f} s, "
+        f"train {d['train_s']:.0f} s",
+        f"- held-out track seeds {seeds}, greedy policy:",
+        race_line("final driver (imitation, then PPO)", d.get("race")),
+        race_line("after imitation only", d.get("race_imitation_only")),
+        "",
+        "## Strategist (PPO MLP), 10-lap race on the lap table " + report["lap_table"],
+        f"- T_total learned {t['learned']:.2f} s | DP optimum {t['dp_optimal']:.2f} s | best threshold "
+        f"{t['best_threshold']:.2f} s | never pit {t['never_pit']:.2f} s",
+        f"- gap to DP {100 * p['gap_to_dp']:.3f} %, DP plan (1 = box) {p['plans']['dp_optimal']}",
+        "",
+    ]
+    return "\n".join(lines)

@@ -38,6 +38,19 @@ def held_out_track(seed, cfg: tracks.TrackConfig) -> tracks.Track:
     return tracks.generate(jax.random.PRNGKey(seed), cfg)
 
 
+def driver_policy(actor: DriverActor, actor_params):
+    """The greedy pixel driver as a policy for car 0: (act(state, obs, carry, box) -> (action (1, 4), carry),
+    initial carry). `box` (a number) is passed through as the action's box component."""
+
+    def act(state, obs, carry, box):
+        frames = obs.frame[None, :1]
+        carry, mean, log_std = actor.apply(actor_params, carry, frames, jnp.zeros((1, 1), bool))
+        action = squashed_gaussian(mean[0], log_std).mode()
+        return to_env_action(action, jnp.full((1,), box, action.dtype)), carry
+
+    return act, ResetLSTM.initial_carry(1, actor.hidden)
+
+
 def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *, laps: int, action_repeat: int,
                 max_decisions: int, box=None):
     """One race of car 0 on `track` under the greedy pixel policy. Returns a RaceReport for this track."""
@@ -45,14 +58,11 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
     params = params.replace(race=params.race.replace(num_laps=laps))
     _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
     obs = env.observe(state, params)
-    carry = ResetLSTM.initial_carry(1, actor.hidden)
+    act, carry = driver_policy(actor, actor_params)
 
     def decide(c, _):
         state, obs, carry, done, lap_times = c
-        frames = obs.frame[None, :1]
-        carry, mean, log_std = actor.apply(actor_params, carry, frames, jnp.zeros((1, 1), bool))
-        action = squashed_gaussian(mean[0], log_std).mode()
-        env_action = to_env_action(action, None if box is None else jnp.full((1,), box))
+        env_action, carry = act(state, obs, carry, 0.0 if box is None else box)
         obs2, state2, _, done2, _ = stepper.step(jax.random.PRNGKey(0), state, env_action, params)
         # a finished race stays finished: freeze the state once done
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, state2)

@@ -1,10 +1,10 @@
 """The driver's trainer: one jitted chunk = K updates of (vmapped env + renderer rollout -> GAE -> recurrent PPO).
 
-    trainer = make_train(DriverConfig(...))
-    runner = trainer.init(key)                    # envs, network, optimiser
-    runner, metrics = trainer.imitate(runner)     # optional warm start: one chunk of imitation updates
-    runner, metrics = trainer.chunk(runner)       # one chunk of PPO updates (compiled once)
-    runner, metrics = trainer.train(key)          # the whole run as one pure function (vmap it over seeds)
+    train = make_train(DriverConfig(...))         # a pure train(key): the whole run (vmap it over seeds)
+    runner, metrics = jax.jit(train)(key)
+    trainer = make_trainer(config)                # the pieces the host loop (jaxrace.driver_cli) drives:
+    runner = trainer.init(key)                    #   envs, network, optimiser
+    chunk = trainer.make_chunk(imitation=False)   #   K updates, compiled once
 
 Warm start: the source paper's driver was itself pre-trained. Here the scripted expert (pure pursuit on the
 centreline with a forward-backward speed profile, privileged) labels every visited state, and the pixel
@@ -44,22 +44,30 @@ class DriverConfig:
     action_repeat: int = 4  # physics steps per decision
     num_updates: int = 300  # PPO updates
     updates_per_chunk: int = 10
-    imitation_updates: int = 100  # warm-start updates (0 = none)
+    imitation_updates: int = 1500  # warm-start updates (0 = none)
     imitation_lr: float = 3e-4
-    post_imitation_log_std: float = -1.8  # PPO's starting exploration noise (pre-tanh std ~0.17)
+    dagger_fraction: float = 0.2  # beta (P[execute the expert's action]) falls 1 -> 0 over this share of imitation
+    teacher_pace: float = 0.95  # the expert labels at this share of its target speed: a margin for the student
+    teacher_pedal_band: float = 5.0  # m/s; smoother pedal labels than the expert's default 2.0
+    post_imitation_log_std: float = -3.0  # PPO's starting exploration noise (pre-tanh std ~0.05)
     critic_warmup_updates: int = 5  # PPO updates that fit only the critic
+    # During PPO, a behaviour-cloning term keeps the policy near the expert's labels (as DAPG does): weight
+    # bc_coef, decaying linearly to bc_floor over the PPO updates. Without it the warm-started policy's
+    # first noisy rollouts crash, and PPO forgets the driving before it has learned from the crashes.
+    bc_coef: float = 2.0
+    bc_floor: float = 0.5
     encoder: str = "patch"
     hidden: int = 256
     frame_size: int = 64
     view_metres: float = 80.0
     num_laps: int = 2  # per training episode
     max_decisions: int = 800  # per training episode (truncation)
-    track_pool: int = 64
+    track_pool: int = 256
     track_seed: int = 0
     track: TrackConfig = field(default_factory=TrackConfig)
     ppo: ppo.PPOConfig = field(
         default_factory=lambda: ppo.PPOConfig(
-            learning_rate=2.5e-4, anneal_lr=False, num_epochs=2, num_minibatches=4, ent_coef=0.0, gamma=0.99
+            learning_rate=5e-5, anneal_lr=False, num_epochs=2, num_minibatches=4, ent_coef=0.0, gamma=0.99
         )
     )
 
@@ -167,13 +175,18 @@ class DriverTrainer:
             if imitation:  # the student drives its mode while it learns to imitate: noise only crashes it
                 action = dist.mode()
             value = self.critic.apply(params["critic"], features)
-            if imitation:
-                target = jax.vmap(lambda s: expert.expert_action(s, env_params, profiles[s.track_id])[0])(env_state)
+            if imitation or cfg.bc_coef > 0:
+                target = jax.vmap(lambda s: expert.expert_action(
+                    s, env_params, profiles[s.track_id], pace=cfg.teacher_pace, pedal_band=cfg.teacher_pedal_band
+                )[0])(env_state)
                 target = jnp.clip(from_env_action(target), -1.0, 1.0)
+            else:
+                target = jnp.zeros_like(action)
+            if imitation:
                 use_expert = jax.random.uniform(k_mix, (cfg.num_envs,)) < beta
                 executed = jnp.where(use_expert[:, None], target, action)
             else:
-                target, executed = jnp.zeros_like(action), action
+                executed = action
             keys = jax.random.split(k_env, cfg.num_envs)
             obs, env_state, reward, new_done, info = jax.vmap(self.wrapped.step, (0, 0, 0, None))(
                 keys, env_state, to_env_action(executed)[:, None, :], env_params
@@ -214,8 +227,11 @@ class DriverTrainer:
                                gamma=cfg.ppo.gamma, lam=cfg.ppo.gae_lambda)
         h0, c0 = runner_before.carry
         actor_on = jnp.broadcast_to(runner_before.update >= cfg.critic_warmup_updates, (1, cfg.num_envs))
+        progress = runner_before.update / max(cfg.num_updates, 1)
+        bc_weight = cfg.bc_floor + (cfg.bc_coef - cfg.bc_floor) * jnp.clip(1.0 - progress, 0.0, 1.0)
+        bc_weight = jnp.broadcast_to(jnp.where(cfg.bc_coef > 0, bc_weight, 0.0), (1, cfg.num_envs))
         return {"traj": traj, "advantages": adv, "returns": returns, "carry": (h0[None], c0[None]),
-                "actor_on": actor_on}
+                "actor_on": actor_on, "bc_weight": bc_weight}
 
     def _policy(self, params, mb):
         carry = (mb["carry"][0][0], mb["carry"][1][0])
@@ -233,6 +249,9 @@ class DriverTrainer:
         # Critic warm-up: the first updates after imitation fit the value only, so the first policy steps
         # follow real advantages instead of an untrained critic's noise.
         critic_only = self.config.ppo.vf_coef * metrics["value_loss"]
+        bc = jnp.mean(jnp.square(jnp.tanh(mean) - traj.target))
+        loss = loss + mb["bc_weight"][0, 0] * bc
+        metrics = {**metrics, "imitation_error": bc}
         return jnp.where(mb["actor_on"][0, 0], loss, critic_only), metrics
 
     def _imitation_loss(self, params, mb):
@@ -265,7 +284,8 @@ class DriverTrainer:
         def chunk(runner, env_params, profiles, chunk_index):
             def body(runner, i):
                 if imitation:
-                    progress = (chunk_index * cfg.updates_per_chunk + i) / max(cfg.imitation_updates, 1)
+                    span = max(cfg.dagger_fraction * cfg.imitation_updates, 1)
+                    progress = (chunk_index * cfg.updates_per_chunk + i) / span
                     beta = jnp.clip(1.0 - progress, 0.0, 1.0)
                 else:
                     beta = jnp.zeros(())
@@ -320,5 +340,64 @@ def _summarise(stats):
     }
 
 
-def make_train(config: DriverConfig) -> DriverTrainer:
+def make_trainer(config: DriverConfig) -> DriverTrainer:
+    """The pieces the host loop drives chunk by chunk (init, make_chunk, with_optimizer, profiles)."""
     return DriverTrainer(config)
+
+
+def make_train(config: DriverConfig):
+    """A pure `train(key) -> (runner, metrics)`: imitation then PPO, the whole run as one function.
+
+    For small configs, tests and vmapping over seeds; long runs use the host loop (jaxrace.driver_cli),
+    which calls the same compiled chunks one at a time for progress, metrics and checkpoints.
+    """
+    trainer = DriverTrainer(config)
+    env_params = trainer.env_params()
+    profiles = trainer.profiles(env_params)
+    n_imitation = -(-config.imitation_updates // config.updates_per_chunk)
+    n_ppo = -(-config.num_updates // config.updates_per_chunk)
+
+    def run_phase(runner, imitation: bool, n_chunks: int):
+        chunk = trainer.make_chunk(imitation=imitation)
+
+        def body(runner, index):
+            return chunk(runner, env_params, profiles, index)
+
+        return jax.lax.scan(body, runner, jnp.arange(n_chunks))
+
+    def train(key):
+        runner = trainer.init(key, env_params)
+        metrics = {}
+        if n_imitation:
+            runner, metrics["imitation"] = run_phase(trainer.with_optimizer(runner, imitation=True), True,
+                                                     n_imitation)
+        if n_ppo:
+            runner, metrics["ppo"] = run_phase(trainer.with_optimizer(runner, imitation=False), False, n_ppo)
+        return runner, metrics
+
+    return train
+
+
+def shard_runner(runner: Runner, devices) -> Runner:
+    """Place the env batch across `devices` (a 1-D mesh over the env axis); parameters are replicated.
+
+    Inside the jitted chunk XLA partitions the rollout and the network's batch dimension over the devices,
+    so each CPU host device (one core each) works on its share of the envs.
+    """
+    if len(devices) == 1:
+        return runner
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(devices, ("env",))
+    batch, replicated = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+    put_batch = lambda tree: jax.device_put(tree, batch)
+    return runner.replace(
+        train_state=jax.device_put(runner.train_state, replicated),
+        env_state=put_batch(runner.env_state),
+        obs=put_batch(runner.obs),
+        done=put_batch(runner.done),
+        carry=put_batch(runner.carry),
+        episode_return=put_batch(runner.episode_return),
+        key=jax.device_put(runner.key, replicated),
+        update=jax.device_put(runner.update, replicated),
+    )

@@ -15,7 +15,8 @@ from pathlib import Path
 
 from jaxrace.cli import UsageError
 
-LAYERS = ("pit",)
+LAYERS = ("driver", "pit", "all")
+PIT_PRESETS = ("fast", "paper")
 
 
 def _chunk_size(num_updates: int, chunks: int = 10) -> int:
@@ -27,10 +28,25 @@ def _chunk_size(num_updates: int, chunks: int = 10) -> int:
 
 def run_train(args) -> dict:
     if args.layer not in LAYERS:
-        raise UsageError(f"layer must be one of {LAYERS} (driver and all come later), got {args.layer!r}")
+        raise UsageError(f"layer must be one of {LAYERS}, got {args.layer!r}")
+    if args.layer in ("driver", "all"):
+        from jaxrace.driver_cli import run_train_driver
+
+        if args.out is None:
+            args.out = "runs/driver" if args.layer == "driver" else "runs/default"
+        args.preset = args.preset or "default"
+        args.eval_seeds = _eval_seeds(args.eval_seeds)
+        if args.layer == "driver":
+            return run_train_driver(args)
+        from jaxrace.driver_cli import run_train_all
+
+        return run_train_all(args)
+    args.preset = args.preset or "fast"
+    if args.preset not in PIT_PRESETS:
+        raise UsageError(f"pit --preset must be one of {PIT_PRESETS}, got {args.preset!r}")
     from jaxrace import export
 
-    out_dir = Path(args.out)
+    out_dir = Path(args.out or "runs")
     npz_path, json_path = export.paths_for(out_dir / args.layer)
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out {out_dir} exists and is not a directory")
@@ -39,36 +55,51 @@ def run_train(args) -> dict:
     return _train_pit(args, npz_path)
 
 
-def _train_pit(args, npz_path: Path) -> dict:
-    import jax
-    import numpy as np
+def _eval_seeds(text: str) -> list[int]:
+    from jaxrace.race_cli import parse_seeds
 
-    from jaxrace import export, pit_train
+    return parse_seeds(text) if text.strip() else []
+
+
+def _train_pit(args, npz_path: Path) -> dict:
+    from jaxrace import pit_train
 
     config = pit_train.preset(args.preset, args.reward)
     if args.updates is not None:
         config = dataclasses.replace(config, num_updates=args.updates)
-    table, table_name = load_table(args.table)
-    result, params = train_and_compare(config, seeds=args.seeds, seed=args.seed, table=table)
+    return train_pit_to(npz_path.parent, config, table_spec=args.table, seeds=args.seeds, seed=args.seed,
+                        preset=args.preset, reward=args.reward, force=args.force, quiet=args.json)
+
+
+def train_pit_to(out_dir: Path, config, *, table_spec: str, seeds: int, seed: int, preset: str, reward: str,
+                 force: bool, quiet: bool) -> dict:
+    """Train, export OUT/pit.npz + pit.json, and return the report (printed unless quiet)."""
+    import jax
+    import numpy as np
+
+    from jaxrace import export
+
+    table, table_name = load_table(table_spec)
+    result, params = train_and_compare(config, seeds=seeds, seed=seed, table=table, progress=not quiet)
     result["lap_table"] = table_name
-    result.update({"layer": "pit", "preset": args.preset, "reward": args.reward})
+    result.update({"layer": "pit", "preset": preset, "reward": reward})
     best = result["best_seed_index"]
     metadata = {
         "layer": "pit",
         "network": {"class": "PitMLP", "hidden": list(config.hidden), "obs_dim": config.env.obs_dim,
                     "n_actions": 2, "activation": "leaky_relu"},
         "config": export.config_to_dict(config),
-        "preset": args.preset,
-        "seed": args.seed,  # the exported run's key: jax.random.split(PRNGKey(seed), seeds)[seed_index]
+        "preset": preset,
+        "seed": seed,  # the exported run's key: jax.random.split(PRNGKey(seed), seeds)[seed_index]
         "seed_index": best,
-        "seeds": args.seeds,
+        "seeds": seeds,
         "results": {k: result[k] for k in ("t_total", "gap_to_dp", "learned_per_seed")},
         "lap_table": result["lap_table"],
     }
     best_params = jax.tree_util.tree_map(lambda x: np.asarray(x[best]), params)
-    npz, meta = export.save_params(npz_path, best_params, metadata, force=args.force)
+    npz, meta = export.save_params(Path(out_dir) / "pit", best_params, metadata, force=force)
     result["out"] = {"params": str(npz), "metadata": str(meta)}
-    if not args.json:
+    if not quiet:
         _print_table(result)
     return result
 

@@ -153,6 +153,31 @@ def write_track_map(path, track, texture: render.TrackTexture, texel: float, tit
     plt.close(fig)
 
 
+def write_training_curve(path, history: list[dict]) -> None:
+    """PNG of a driver run: return, laps and lap time, crash rate, imitation error against decisions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("episode_return", "mean episode return"), ("lap_time", "mean lap time (s)"),
+              ("crash_rate", "crashes per episode"), ("decisions_per_s", "decisions / s")]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
+    for ax, (key, title) in zip(axes.flat, panels):
+        for phase, colour in (("imitation", "tab:orange"), ("ppo", "tab:blue")):
+            rows = [r for r in history if r["phase"] == phase and key in r]
+            if rows:
+                ax.plot([r["decisions"] for r in rows], [r[key] for r in rows], ".-", color=colour, label=phase)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("decisions")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def render_command(args) -> dict:
     """`jaxrace render`: the lap GIF and, with --map, the track map PNG."""
     from jaxrace.cli import UsageError

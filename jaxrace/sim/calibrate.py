@@ -7,45 +7,70 @@ levels set; timing runs from the line to the line, interpolated inside the step,
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
 from jaxrace.sim import expert, resources
 from jaxrace.sim import track as tracks
+from jaxrace.sim.wrappers import ActionRepeat
 
 RUN_UP = 150.0  # m before the line
 
 
-def _place_before_line(env, track, params, fuel, tire, run_up):
-    _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
+def place_before_line(env, track, params, run_up=RUN_UP, track_id=None):
+    """(state, expert profile): car 0 `run_up` m before the line, at the expert's fresh-tire speed there."""
+    _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params, track_id=track_id)
     profile = expert.speed_profile(track, params)
     xy, heading, idx = tracks.point_at(track, jnp.full((1,), -run_up))
-    res = state.res.replace(fuel=jnp.full((1,), fuel), tire=jnp.full((1,), tire))
-    # the expert's own pace on this set: launching a worn set at the fresh-tire speed puts it off the road
-    grip, _, _ = resources.car_effects(res, env.config.resource_mode, params.car.mass, params.resources)
-    speed = profile[idx] * jnp.sqrt(grip)
-    car = state.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading, speed=speed)
+    car = state.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading, speed=profile[idx])
     s, lateral, index, _ = jax.vmap(tracks.project, (None, 0))(track, xy)
     race = state.race.replace(progress=jnp.full((1,), -run_up), s=s, lateral=lateral, index=index)
-    return state.replace(car=car, race=race, res=res), profile
+    return state.replace(car=car, race=race), profile
+
+
+def with_levels(env, state, params, fuel, tire):
+    """Set car 0's start levels; the launch speed drops with the grip of a worn set (the expert's own pace on
+    it: launching a worn set at the fresh-tire speed would put it off the road)."""
+    res = state.res.replace(fuel=jnp.full((1,), fuel), tire=jnp.full((1,), tire))
+    grip, _, _ = resources.car_effects(res, env.config.resource_mode, params.car.mass, params.resources)
+    return state.replace(res=res, car=state.car.replace(speed=state.car.speed * jnp.sqrt(grip)))
+
+
+def expert_policy(params, profile, resource_mode: str = "physical"):
+    """The scripted expert as a policy: act(state, obs, carry, box) -> (action (C, 4), carry)."""
+
+    def act(state, obs, carry, box):
+        return expert.expert_action(state, params, profile, box=box, resource_mode=resource_mode), carry
+
+    return act, ()
 
 
 def flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int = 3000, run_up: float = RUN_UP,
-               resource_mode: str = "physical"):
-    """One flying lap of the expert (car 0). Returns dict of scalars: lap_time, fuel_used, tire_used, completed.
+               resource_mode: str = "physical", policy=None, repeat: int = 1, placed=None):
+    """One flying lap (car 0). Returns dict of scalars: lap_time, fuel_used, tire_used, completed.
 
+    policy: (act, carry0) with act(state, obs, carry, box) -> (action, carry); default the scripted expert.
+    repeat: physics steps per decision (the policy's action repeat); `steps` counts physics steps.
+    placed: a (state, profile) from place_before_line to reuse (e.g. one track map for a whole grid).
     With `box`, a stop is requested before the lap: its lap time includes the pit lane and the stop.
     """
-    state, profile = _place_before_line(env, track, params, fuel, tire, run_up)
+    state, profile = place_before_line(env, track, params, run_up) if placed is None else placed
+    state = with_levels(env, state, params, fuel, tire)
+    act, carry0 = expert_policy(params, profile, resource_mode) if policy is None else policy
+    stepper = ActionRepeat(env, repeat)
+    box_flag = 1.0 if box else 0.0
 
-    def body(state, _):
-        action = expert.expert_action(state, params, profile, box=1.0 if box else 0.0, resource_mode=resource_mode)
-        _, state, _, _, info = env.step(jax.random.PRNGKey(0), state, action, params)
-        return state, (state.race.progress[0], state.race.race_time[0], state.res.fuel[0], state.res.tire[0],
-                       info["pit_served"][0])
+    def body(c, _):
+        state, carry = c
+        action, carry = act(state, env.observe(state, params), carry, box_flag)
+        _, state, _, _, info = stepper.step(jax.random.PRNGKey(0), state, action, params)
+        return (state, carry), (state.race.progress[0], state.race.race_time[0], state.res.fuel[0],
+                                state.res.tire[0], info["pit_served"][0])
 
     init = (state.race.progress[0], state.race.race_time[0], state.res.fuel[0], state.res.tire[0], False)
-    _, trace = jax.lax.scan(body, state, None, steps)
+    _, trace = jax.lax.scan(body, (state, carry0), None, steps // repeat)
     progress, clock, fuel_t, tire_t, served = (jnp.concatenate([jnp.asarray(a)[None], b]) for a, b in zip(init, trace))
 
     def crossing(mark):
@@ -77,9 +102,11 @@ def flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int 
 BURN_SCALE = 1e-3
 
 
-def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: int = 3000):
+def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: int = 3000, make_policy=None,
+                     repeat: int = 1):
     """Flying laps over a (fuel x tire) grid, averaged over the tracks of a pool; plus the pit-lane loss.
 
+    make_policy: () -> (act, carry0) for flying_lap (default: the scripted expert).
     Returns a dict of arrays: lap_time, fuel_used, tire_used (F, W), pit_loss (s a lap with a stop takes
     beyond the normal lap, not counting the stop itself), pit_time, lap_length (mean m), completed (F, W).
     """
@@ -90,13 +117,18 @@ def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: in
     )
 
     def one_track(track):
+        placed = place_before_line(env, track, params)  # one track map shared by every grid point
+        policy = None if make_policy is None else make_policy()
+        lap = functools.partial(flying_lap, env, track=track, steps=steps, policy=policy, repeat=repeat,
+                                placed=placed, resource_mode=env.config.resource_mode)
+
         def at(f, w):
-            lap = flying_lap(env, slow_burn, track, f, w, steps=steps)
-            return {**lap, "fuel_used": lap["fuel_used"] / BURN_SCALE}
+            result = lap(slow_burn, fuel=f, tire=w)
+            return {**result, "fuel_used": result["fuel_used"] / BURN_SCALE}
 
         grid = jax.vmap(lambda f: jax.vmap(lambda w: at(f, w))(tire_grid))(fuel_grid)
-        stop = flying_lap(env, params, track, 1.0, 1.0, box=True, steps=steps)
-        clean = flying_lap(env, params, track, 1.0, 1.0, steps=steps)
+        stop = lap(params, fuel=1.0, tire=1.0, box=True)
+        clean = lap(params, fuel=1.0, tire=1.0)
         return grid, stop["lap_time"] - clean["lap_time"] - params.race.pit_time
 
     grid, pit_loss = jax.vmap(one_track)(track_pool)

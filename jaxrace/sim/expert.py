@@ -50,10 +50,13 @@ def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: fl
     return jnp.minimum(v_fb, bwd)
 
 
-def expert_action(state, params, profile, box=None, pace: float = 1.0, resource_mode: str = "physical"):
+def expert_action(state, params, profile, box=None, pace: float = 1.0, resource_mode: str = "physical",
+                  pedal_band: float = 2.0):
     """(C, 4) actions for every car from the expert: steer, throttle, brake, box.
 
     Pace scales the target speed; worn tires lower it (in `physical` mode, where wear changes grip).
+    pedal_band: m/s of speed error for full throttle (brake: 1.5x that). A wider band gives smoother pedals,
+    which a pixel student imitates more easily than near bang-bang ones.
     """
     track, car, race = state.track, state.car, state.race
     v = car.speed
@@ -72,8 +75,8 @@ def expert_action(state, params, profile, box=None, pace: float = 1.0, resource_
     slow_for_pit = race.in_pit_lane | (race.box_pending & _near_pit(track, race.s))
     v_target = jnp.where(slow_for_pit, jnp.minimum(v_target, params.race.pit_speed), v_target)
     err = v_target - v
-    throttle = jnp.clip(err / 2.0, 0.0, 1.0)
-    brake = jnp.clip(-err / 3.0, 0.0, 1.0)
+    throttle = jnp.clip(err / pedal_band, 0.0, 1.0)
+    brake = jnp.clip(-err / (1.5 * pedal_band), 0.0, 1.0)
     box = jnp.zeros_like(v) if box is None else jnp.broadcast_to(jnp.asarray(box, v.dtype), v.shape)
     return jnp.stack([steer, throttle, brake, box], axis=-1)
 
