@@ -17,6 +17,7 @@ from pathlib import Path
 from jaxrace.cli import UsageError
 
 PRESETS = ("default", "small", "tiny")
+VALIDATION_SEEDS = range(2000, 2010)  # model selection only: never the held-out seeds a report races
 
 
 def driver_preset(name: str):
@@ -50,7 +51,7 @@ def run_train_driver(args) -> dict:
         raise UsageError(str(err)) from None
     out.mkdir(parents=True, exist_ok=True)
     return train_driver(config, out, seed=args.seed, devices=args.devices, eval_seeds=args.eval_seeds,
-                        quiet=args.json)
+                        quiet=args.json, validation_seeds=args.validation_seeds)
 
 
 def _host_devices(wanted: int):
@@ -59,8 +60,8 @@ def _host_devices(wanted: int):
     return jax.devices("cpu")[: max(1, wanted)]
 
 
-def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=range(1000, 1020),
-                 quiet: bool = False) -> dict:
+def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=range(1000, 1020),
+                 quiet: bool = False, validation_seeds=VALIDATION_SEEDS) -> dict:
     import jax
     import numpy as np
     from tqdm import tqdm
@@ -120,8 +121,11 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
             _export_actor(export, out / "driver_imitation", runner, config, seed)
     bar.close()
     train_s = chunk_s  # the compiled chunks alone (decisions/s is measured over these)
-    npz, meta = _export_actor(export, out / "driver", runner, config, seed)
+    final_stem = out / ("driver_ppo" if (out / "driver_imitation.npz").is_file() else "driver")
+    _export_actor(export, final_stem, runner, config, seed)
     viz.write_training_curve(out / "curve.png", history)
+    selection = _select_driver(out, final_stem, quiet, validation_seeds)
+    npz, meta = export.paths_for(out / "driver")
     report = {
         "out": {"params": str(npz), "metadata": str(meta), "metrics": str(metrics_path),
                 "curve": str(out / "curve.png")},
@@ -134,17 +138,39 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 2, eval_seeds=
         "wall_s": time.perf_counter() - start,
         "decisions_per_s": done_updates * decisions_per_update / max(train_s, 1e-9),
         "final": history[-1] if history else None,
+        "selection": selection,
     }
     if eval_seeds:
         from jaxrace.race_cli import race_seeds
 
         report["race"] = race_seeds(out / "driver", list(eval_seeds), laps=3, quiet=quiet)
         (out / "race.json").write_text(json.dumps(report["race"], indent=1) + "\n")
-        if (out / "driver_imitation.npz").is_file():
-            report["race_imitation_only"] = race_seeds(out / "driver_imitation", list(eval_seeds), laps=3,
-                                                       quiet=quiet)
+        for name in ("driver_imitation", "driver_ppo"):  # both candidates on the held-out tracks, for the record
+            if (out / f"{name}.npz").is_file():
+                report[f"race_{name}"] = race_seeds(out / name, list(eval_seeds), laps=3, quiet=True)
     (out / "train.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     return report
+
+
+def _select_driver(out: Path, final_stem: Path, quiet: bool, seeds=VALIDATION_SEEDS) -> dict | None:
+    """driver.npz = the better of the warm start and the PPO result on validation tracks: more laps completed
+    first, then the lower lap-time ratio. PPO trades safety for speed; this keeps it from costing laps."""
+    import shutil
+
+    from jaxrace.race_cli import race_seeds
+
+    if final_stem.name == "driver":
+        return None
+    scores = {}
+    for name in ("driver_imitation", "driver_ppo"):
+        race = race_seeds(out / name, list(seeds), laps=2, quiet=True)
+        scores[name] = {"completion_rate": race["completion_rate"], "lap_time_ratio": race["lap_time_ratio"]}
+    best = max(scores, key=lambda n: (scores[n]["completion_rate"], -(scores[n]["lap_time_ratio"] or 1e9)))
+    for suffix in (".npz", ".json"):
+        shutil.copyfile((out / best).with_suffix(suffix), (out / "driver").with_suffix(suffix))
+    if not quiet:
+        print(f"validation tracks {list(seeds)}: {scores}; driver.npz = {best}", file=sys.stderr)
+    return {"validation_seeds": list(seeds), "scores": scores, "chosen": best}
 
 
 def _export_actor(export, stem: Path, runner, config, seed: int):
@@ -222,6 +248,7 @@ def race_report_markdown(report: dict) -> str:
                 f"ratio {fmt(race['lap_time_ratio'], '.3f')}")
 
     seeds = (d.get("race") or {}).get("seeds")
+    chosen = (d.get("selection") or {}).get("chosen", "driver")
     lines = [
         "# jaxrace run report",
         "",
@@ -230,8 +257,9 @@ def race_report_markdown(report: dict) -> str:
         f"{fmt(d['decisions_per_s'], ',.0f')} decisions/s, compile {d['compile_s']:.1f} s, "
         f"train {d['train_s']:.0f} s",
         f"- held-out track seeds {seeds}, greedy policy:",
-        race_line("final driver (imitation, then PPO)", d.get("race")),
-        race_line("after imitation only", d.get("race_imitation_only")),
+        race_line(f"driver.npz (= {chosen}, chosen on validation tracks)", d.get("race")),
+        race_line("candidate: after imitation (DAgger) only", d.get("race_driver_imitation")),
+        race_line("candidate: imitation, then PPO", d.get("race_driver_ppo")),
         "",
         "## Strategist (PPO MLP), 10-lap race on the lap table " + report["lap_table"],
         f"- T_total learned {t['learned']:.2f} s | DP optimum {t['dp_optimal']:.2f} s | best threshold "

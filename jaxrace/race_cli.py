@@ -78,12 +78,14 @@ def race_seeds(stem, seeds: list[int], laps: int = 3, quiet: bool = False) -> di
     # generous: 3x the limit-pace decisions for the race, so a slow but clean driver is not cut off
     max_decisions = int(laps * 3 * 60.0 / (env_params.race.dt * repeat))
 
-    def one(seed):
+    def one(actor_params, seed):
         track = evaluate.held_out_track(seed, track_cfg)
-        return evaluate.race_driver(env, actor, params, env_params, track, laps=laps, action_repeat=repeat,
+        return evaluate.race_driver(env, actor, actor_params, env_params, track, laps=laps, action_repeat=repeat,
                                     max_decisions=max_decisions)
 
-    report = jax.jit(jax.vmap(one))(jnp.asarray(seeds))
+    # params as an argument, not a closure: no 6 MB constants in the program, and one compiled program (and
+    # persistent-cache entry) serves every driver of the same architecture
+    report = jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds))
     summary = evaluate.summarise(report, laps) | {"seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else seeds,
                                                   "driver": str(stem) + ".npz"}
     if not quiet:

@@ -32,7 +32,7 @@ from jaxrace.networks import Critic, DriverActor, ResetLSTM, from_env_action, to
 from jaxrace.sim import expert
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
-from jaxrace.sim.wrappers import ActionRepeat, AutoReset
+from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels
 
 
 @dataclass(frozen=True)
@@ -63,11 +63,16 @@ class DriverConfig:
     num_laps: int = 2  # per training episode
     max_decisions: int = 800  # per training episode (truncation)
     track_pool: int = 256
+    # training episodes start at levels drawn from these ranges (None: full and fresh), so the driver learns to
+    # drive a worn set and a light tank too, as the strategist will leave it
+    start_fuel: tuple | None = (0.3, 1.0)
+    start_tire: tuple | None = (0.05, 1.0)
+    crash_cost: float = 50.0  # the training env's one-off crash penalty (EnvParams.race.crash_cost)
     track_seed: int = 0
     track: TrackConfig = field(default_factory=TrackConfig)
     ppo: ppo.PPOConfig = field(
         default_factory=lambda: ppo.PPOConfig(
-            learning_rate=5e-5, anneal_lr=False, num_epochs=2, num_minibatches=4, ent_coef=0.0, gamma=0.99
+            learning_rate=3e-5, anneal_lr=False, num_epochs=2, num_minibatches=4, ent_coef=0.0, gamma=0.99
         )
     )
 
@@ -122,10 +127,14 @@ class DriverTrainer:
     def __init__(self, config: DriverConfig):
         self.config = config
         self.env = RaceEnv(config.env_config())
-        self.wrapped = AutoReset(ActionRepeat(self.env, config.action_repeat))
+        inner = self.env
+        if config.start_fuel is not None or config.start_tire is not None:
+            inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
+        self.wrapped = AutoReset(ActionRepeat(inner, config.action_repeat))
         self.actor = DriverActor(encoder=config.encoder, hidden=config.hidden)
         self.critic = Critic()
-        race = dict(num_laps=config.num_laps, max_steps=config.max_decisions * config.action_repeat)
+        race = dict(num_laps=config.num_laps, max_steps=config.max_decisions * config.action_repeat,
+                    crash_cost=config.crash_cost)
         self.base_params = self.env.default_params(**race)
 
     # ----------------------------------------------------------------------------------------- set-up

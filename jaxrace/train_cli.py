@@ -36,6 +36,7 @@ def run_train(args) -> dict:
             args.out = "runs/driver" if args.layer == "driver" else "runs/default"
         args.preset = args.preset or "default"
         args.eval_seeds = _eval_seeds(args.eval_seeds)
+        args.validation_seeds = _eval_seeds(args.validation_seeds) or [2000]
         if args.layer == "driver":
             return run_train_driver(args)
         from jaxrace.driver_cli import run_train_all

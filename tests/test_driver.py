@@ -41,20 +41,24 @@ def test_train_is_pure_and_learns_to_move():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("driver")
-    argv = ["train", "driver", "--preset", "tiny", "--out", str(out), "--eval-seeds", "1000-1001", "--json"]
+    argv = ["train", "driver", "--preset", "tiny", "--out", str(out), "--eval-seeds", "1000",
+            "--validation-seeds", "2000", "--json"]
     assert cli.main(argv) == 0
     return out
 
 
 def test_train_driver_writes_every_artefact(tiny_run):
-    for name in ("driver.npz", "driver.json", "checkpoint.npz", "metrics.jsonl", "curve.png", "race.json",
-                 "train.json"):
+    for name in ("driver.npz", "driver.json", "driver_imitation.npz", "driver_ppo.npz", "checkpoint.npz",
+                 "metrics.jsonl", "curve.png", "race.json", "train.json"):
         assert (tiny_run / name).is_file(), name
     rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     assert [r["phase"] for r in rows] == ["imitation"] * 2 + ["ppo"] * 2
     assert rows[-1]["decisions"] == 8 * TINY.num_envs * TINY.num_steps
     report = json.loads((tiny_run / "train.json").read_text())
     assert report["decisions_per_s"] > 0 and report["action_repeat"] == TINY.action_repeat
+    chosen = report["selection"]["chosen"]
+    assert chosen in ("driver_imitation", "driver_ppo")
+    assert (tiny_run / "driver.npz").read_bytes() == (tiny_run / f"{chosen}.npz").read_bytes()
 
 
 def test_export_load_gives_identical_actions(tiny_run):
@@ -67,7 +71,7 @@ def test_export_load_gives_identical_actions(tiny_run):
     _, mean, _ = actor.apply(params, carry, frames, resets)
     # the checkpoint holds actor and critic under actor/... and critic/...; the export is the actor alone
     actor_keys = [k for k in checkpoint.files if k.startswith("actor/")]
-    driver = np.load(tiny_run / "driver.npz")
+    driver = np.load(tiny_run / "driver_ppo.npz")  # the checkpoint is the last (PPO) state
     assert sorted(k[len("actor/"):] for k in actor_keys) == sorted(driver.files)
     for k in actor_keys:
         np.testing.assert_array_equal(checkpoint[k], driver[k[len("actor/"):]])

@@ -80,3 +80,32 @@ class ActionRepeat:
 
         (state, reward, done, info), _ = jax.lax.scan(sub_step, (state, reward, done, info), keys[1:])
         return self.env.observe(state, params), state, reward, done, info
+
+
+class RandomLevels:
+    """Episodes start with fuel and tire levels drawn from U(lo, hi) (every car its own), not full and fresh.
+
+    A driver trained only from fresh starts never sees a worn set; drawn start levels teach it to drive every
+    state the strategist can leave it in (and make a lap table measured with it meaningful).
+    """
+
+    def __init__(self, env, fuel=(0.3, 1.0), tire=(0.05, 1.0)):
+        self.env, self.fuel, self.tire = env, tuple(fuel), tuple(tire)
+        for name, (lo, hi) in (("fuel", self.fuel), ("tire", self.tire)):
+            if not 0.0 <= lo <= hi <= 1.0:
+                raise ValueError(f"RandomLevels {name} range must satisfy 0 <= lo <= hi <= 1, got {(lo, hi)}")
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, key, params):
+        k_env, k_fuel, k_tire = jax.random.split(key, 3)
+        _, state = self.env.reset(k_env, params)
+        shape = state.res.fuel.shape
+        fuel = jax.random.uniform(k_fuel, shape, minval=self.fuel[0], maxval=self.fuel[1])
+        tire = jax.random.uniform(k_tire, shape, minval=self.tire[0], maxval=self.tire[1])
+        state = state.replace(res=state.res.replace(fuel=fuel, tire=tire))
+        return self.env.observe(state, params), state
+
+    def step(self, key, state, action, params):
+        return self.env.step(key, state, action, params)
