@@ -24,7 +24,7 @@ def test_config_rejects_bad_values():
 
 
 def test_train_is_pure_and_learns_to_move():
-    config = dataclasses.replace(TINY, imitation_updates=12, num_updates=2, updates_per_chunk=2)
+    config = dataclasses.replace(TINY, imitation_updates=40, num_updates=2, updates_per_chunk=2, imitation_lr=1e-3)
     run = jax.jit(train.make_train(config))
     runner, metrics = run(jax.random.PRNGKey(0))
     again, _ = run(jax.random.PRNGKey(0))
