@@ -24,6 +24,7 @@ from jaxrace.sim.wrappers import ActionRepeat
 @struct.dataclass
 class RaceReport:
     laps_done: jax.Array  # (R,) laps completed by car 0
+    distance: jax.Array  # (R,) m of progress along the track from the start line (negative: behind it)
     lap_times: jax.Array  # (R, laps) s; 0 where the lap was not completed
     race_time: jax.Array  # (R,) s on the race clock when the race ended
     crashed: jax.Array  # (R,) bool
@@ -78,6 +79,7 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
     race = state.race
     return RaceReport(
         laps_done=race.laps_done[0],
+        distance=race.progress[0],
         lap_times=lap_times,
         race_time=race.race_time[0],
         crashed=race.crashed[0],

@@ -37,6 +37,19 @@ def test_train_is_pure_and_learns_to_move():
     assert imitation["imitation_error"][-1].mean() < 0.7 * imitation["imitation_error"][0].mean()
     assert runner.obs.frame.dtype == jnp.uint8
 
+    # and the greedy pixel policy drives further than the untrained one, on a track it never saw
+    trainer = train.make_trainer(config)
+    env = trainer.env
+    track = evaluate.held_out_track(1000, config.track)
+
+    def distance(actor_params):
+        return evaluate.race_driver(env, trainer.actor, actor_params, trainer.base_params, track, laps=1,
+                                    action_repeat=config.action_repeat, max_decisions=100).distance
+
+    untrained = trainer.init(jax.random.PRNGKey(0)).train_state.params["actor"]
+    before, after = (float(jax.jit(distance)(p)) for p in (untrained, runner.train_state.params["actor"]))
+    assert after > before + 15.0, (before, after)  # measured: 0.5 m untrained, 28 m after 40 updates
+
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
@@ -99,7 +112,7 @@ def test_race_rejects_bad_input(tmp_path, capsys):
 def test_summary_counts_laps_and_flying_lap_means():
     """evaluate.summarise on hand-made reports: completion and flying-lap means."""
     report = evaluate.RaceReport(
-        laps_done=jnp.array([3, 1]), lap_times=jnp.array([[40.0, 30.0, 32.0], [41.0, 0.0, 0.0]]),
+        laps_done=jnp.array([3, 1]), distance=jnp.array([2400.0, 900.0]), lap_times=jnp.array([[40.0, 30.0, 32.0], [41.0, 0.0, 0.0]]),
         race_time=jnp.array([102.0, 60.0]), crashed=jnp.array([False, True]), finished=jnp.array([True, False]),
         limit_lap_time=jnp.array([25.0, 20.0]), centreline_limit_lap_time=jnp.array([27.0, 22.0]))
     s = evaluate.summarise(report, 3)
