@@ -72,6 +72,16 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
     measure = jax.jit(lambda pool: calibrate.measure_lap_grid(env, params, pool, fuel_grid, tire_grid,
                                                               make_policy=make_policy, repeat=repeat))
     grid = jax.tree_util.tree_map(np.asarray, measure(pool))
+    pit_loss_source = "measured"
+    if driver is not None and not np.isfinite(grid["pit_loss"]):
+        # The driver completed no lap with a stop (it never trained on pit stops): the pit-lane loss is then
+        # the expert's on the same tracks, and the table says so.
+        expert_env = RaceEnv(EnvConfig(resource_mode=mode))
+        expert_params = expert_env.default_params()
+        stop = jax.jit(lambda pool: calibrate.measure_lap_grid(expert_env, expert_params, pool, [0.5, 1.0],
+                                                               [0.5, 1.0])["pit_loss"])
+        grid["pit_loss"] = np.asarray(stop(pool))
+        pit_loss_source = "expert (the driver completed no lap with a stop)"
     wall_s = time.perf_counter() - start
     if not grid["completed"].any():
         raise UsageError("the driver completed no flying lap on any track: there is no lap table to measure")
@@ -87,6 +97,7 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
         "tracks": tracks,
         "lap_length_m": float(grid["lap_length"]),
         "completed_fraction": grid["completed"].tolist(),
+        "pit_loss_source": pit_loss_source,
         "table": strategy.lap_table_to_dict(table),
         "versions": export.versions(),
         "wall_s": wall_s,

@@ -115,6 +115,8 @@ def _add_train(sub) -> None:
     drv.add_argument("--devices", type=positive_int, default=1,
                      help="CPU host devices to shard the env batch over (1 measured faster, bench_train.py)")
     drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
+    drv.add_argument("--reuse-driver", action="store_true",
+                     help="all: keep the driver already in --out; measure its lap table and train the strategist")
     drv.add_argument("--validation-seeds", default="2000-2009",
                      help="track seeds that pick driver.npz between the warm start and the PPO result")
     p.set_defaults(run="jaxrace.train_cli:run_train")

@@ -210,7 +210,12 @@ def run_train_all(args) -> dict:
     from jaxrace.train_cli import train_pit_to
 
     out = Path(args.out)
-    driver = run_train_driver(args)
+    if getattr(args, "reuse_driver", False):
+        if not (out / "train.json").is_file() or not (out / "driver.npz").is_file():
+            raise UsageError(f"--reuse-driver: no trained driver in {out} (driver.npz + train.json)")
+        driver = json.loads((out / "train.json").read_text())
+    else:
+        driver = run_train_driver(args)
     table_path = out / "lap_table.json"
     print("measuring the lap table with the trained driver ...", file=sys.stderr)
     try:

@@ -87,6 +87,10 @@ def validate_lap_table(table: LapTable) -> None:
             raise ValueError(f"LapTable.{name} must be >= 2 strictly ascending levels in [0, 1]")
     if np.any(np.asarray(table.lap_time) <= 0) or np.any(np.asarray(table.fuel_used) <= 0):
         raise ValueError("LapTable lap_time and fuel_used must be positive")
+    for name in ("pit_loss", "pit_time"):
+        value = np.asarray(getattr(table, name))
+        if value.shape != () or not np.isfinite(value) or value < 0:
+            raise ValueError(f"LapTable.{name} must be a finite number >= 0, got {value}")
 
 
 def synthetic_lap_table(points: int = 21) -> LapTable:

@@ -132,21 +132,37 @@ def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: in
         return grid, stop["lap_time"] - clean["lap_time"] - params.race.pit_time
 
     grid, pit_loss = jax.vmap(one_track)(track_pool)
-    # Means over the tracks where the expert completed the lap (on a worn-out set it may not, on some).
-    done = grid["completed"]
+    done = grid["completed"]  # (T, F, W)
     count = jnp.maximum(done.sum(0), 1)
+    every_track = done.all(0)
+    # Where every track completed a grid point, its value is the plain mean over tracks. Where some failed
+    # (a worn set, a weaker driver), the plain mean over the rest would say more about which tracks are left
+    # than about the levels; there each track's value is taken relative to its own fresh, full lap (the last
+    # grid point), averaged, and scaled back by the mean of those reference laps.
+    ref_done = done[:, -1, -1]
+    valid = done & ref_done[:, None, None]
+    n_valid = jnp.maximum(valid.sum(0), 1)
+    n_ref = jnp.maximum(ref_done.sum(), 1)
 
-    def mean_done(x):
-        return jnp.where(done, x, 0.0).sum(0) / count
+    def estimate(x):
+        plain = jnp.where(done, x, 0.0).sum(0) / count
+        ref = x[:, -1, -1]
+        rel = jnp.where(valid, x / jnp.where(ref_done, ref, 1.0)[:, None, None], 0.0).sum(0) / n_valid
+        scale = jnp.where(ref_done, ref, 0.0).sum() / n_ref
+        return jnp.where(every_track, plain, rel * scale)
 
-    lap_time = mean_done(grid["lap_time"])
-    lap_time = jnp.where(done.any(0), lap_time, 1.5 * jnp.max(jnp.where(done.any(0), lap_time, 0.0)))
+    lap_time = estimate(grid["lap_time"])
+    measured = every_track | (valid.any(0))
+    lap_time = jnp.where(measured, lap_time, 1.5 * jnp.max(jnp.where(measured, lap_time, 0.0)))
+    stop_ok = jnp.isfinite(pit_loss)  # the lap with a stop and the clean lap both completed
+    pit_loss = jnp.where(stop_ok, pit_loss, 0.0).sum() / jnp.maximum(stop_ok.sum(), 1)
+    pit_loss = jnp.where(stop_ok.any(), pit_loss, jnp.nan)  # nothing measured: the table check refuses it
     return {
         "fuel_grid": fuel_grid,
         "tire_grid": tire_grid,
         "lap_time": lap_time,
-        "fuel_used": mean_done(grid["fuel_used"]),
-        "tire_used": mean_done(grid["tire_used"]),
+        "fuel_used": estimate(grid["fuel_used"]),
+        "tire_used": estimate(grid["tire_used"]),
         "completed": done.mean(0),
         "pit_loss": pit_loss.mean(),
         "pit_time": jnp.asarray(params.race.pit_time),
