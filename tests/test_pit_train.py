@@ -55,14 +55,19 @@ def test_presets_and_reward_modes():
         ["train", "pit", "--seeds", "0"],
         ["train", "pit", "--reward", "points"],
         ["train", "pit", "--preset", "slow"],
-        ["train", "driver"],
+        ["train", "driver", "--preset", "huge"],
+        ["train", "all", "--envs", "0"],
+        ["train", "driver", "--eval-seeds", "9-2"],
         ["train", "pit", "--updates", "-3"],
     ],
 )
-def test_cli_rejects_bad_flags(argv, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(argv)
-    assert exit_info.value.code == 2
+def test_cli_rejects_bad_flags(argv, capsys, tmp_path):
+    argv = [*argv, "--out", str(tmp_path / "run")]
+    try:
+        code = cli.main(argv)  # our own checks return 2 ...
+    except SystemExit as exit_info:  # ... argparse's exit with 2
+        code = exit_info.code
+    assert code == 2
     assert "error" in capsys.readouterr().err
 
 
