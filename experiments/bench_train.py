@@ -90,11 +90,15 @@ def sb3_carracing(steps: int = 2048) -> float | None:
         from stable_baselines3.common.vec_env import VecFrameStack
     except ImportError:
         return None
-    from gymnasium.wrappers import GrayscaleObservation, MaxAndSkipObservation, ResizeObservation
+    import numpy as np
+    from gymnasium.wrappers import GrayscaleObservation, MaxAndSkipObservation, TransformObservation
+
+    rows = (np.arange(64) * 96) // 64  # nearest-neighbour 96 -> 64 (gymnasium's resize needs opencv)
 
     def wrap(env):
-        env = MaxAndSkipObservation(env, skip=2)
-        return ResizeObservation(GrayscaleObservation(env, keep_dim=True), (64, 64))
+        env = GrayscaleObservation(MaxAndSkipObservation(env, skip=2), keep_dim=True)
+        space = gym.spaces.Box(0, 255, (64, 64, 1), np.uint8)
+        return TransformObservation(env, lambda obs: obs[rows][:, rows], space)
 
     venv = VecFrameStack(make_vec_env("CarRacing-v3", n_envs=8, wrapper_class=wrap), n_stack=2)
     model = PPO("CnnPolicy", venv, n_steps=128, batch_size=128, n_epochs=4, device="cpu", verbose=0)
@@ -103,7 +107,6 @@ def sb3_carracing(steps: int = 2048) -> float | None:
     model.learn(total_timesteps=steps)
     sps = steps / (time.perf_counter() - t0)
     venv.close()
-    del gym
     return sps
 
 
@@ -116,7 +119,11 @@ def main() -> None:
     args = parser.parse_args()
     spec = {"preset": args.preset, "chunks": args.chunks}
     rows = [run_worker(spec, devices) for devices in (1, 2)]
-    sb3 = None if args.no_sb3 else sb3_carracing()
+    try:
+        sb3 = None if args.no_sb3 else sb3_carracing()
+    except Exception as err:  # the jaxrace rows above are measured already: report them anyway
+        print(f"SB3 CarRacing-v3 figure failed: {type(err).__name__}: {err}", file=sys.stderr)
+        sb3 = None
     one, two = rows
     print(f"driver training, preset {args.preset}: {one['num_envs']} envs x {one['num_steps']} decisions, "
           f"action repeat {one['action_repeat']}, {one['epochs']} PPO epochs, encoder {one['encoder']}")
@@ -127,8 +134,9 @@ def main() -> None:
               f"  {r['compile_s']:>6.1f}s")
     print(f"  2 devices / 1 device: {two['decisions_per_s'] / one['decisions_per_s']:.2f}x")
     if sb3 is not None:
+        best = max(rows, key=lambda r: r["decisions_per_s"])
         print(f"  SB3 PPO CnnPolicy, CarRacing-v3 (8 envs, skip 2, 64x64 grey x2): {sb3:,.0f} steps/s "
-              f"-> jaxrace 2 devices is {two['decisions_per_s'] / sb3:,.0f}x")
+              f"-> jaxrace ({best['devices']} device(s)) is {best['decisions_per_s'] / sb3:,.0f}x")
     if args.json:
         print(json.dumps({"rows": rows, "sb3_carracing_steps_per_s": sb3}))
 

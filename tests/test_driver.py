@@ -112,7 +112,8 @@ def test_race_rejects_bad_input(tmp_path, capsys):
 def test_summary_counts_laps_and_flying_lap_means():
     """evaluate.summarise on hand-made reports: completion and flying-lap means."""
     report = evaluate.RaceReport(
-        laps_done=jnp.array([3, 1]), distance=jnp.array([2400.0, 900.0]), lap_times=jnp.array([[40.0, 30.0, 32.0], [41.0, 0.0, 0.0]]),
+        laps_done=jnp.array([3, 1]), distance=jnp.array([2400.0, 900.0]),
+        lap_times=jnp.array([[40.0, 30.0, 32.0], [41.0, 0.0, 0.0]]),
         race_time=jnp.array([102.0, 60.0]), crashed=jnp.array([False, True]), finished=jnp.array([True, False]),
         limit_lap_time=jnp.array([25.0, 20.0]), centreline_limit_lap_time=jnp.array([27.0, 22.0]))
     s = evaluate.summarise(report, 3)
