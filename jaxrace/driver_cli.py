@@ -143,11 +143,15 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=
     if eval_seeds:
         from jaxrace.race_cli import race_seeds
 
-        report["race"] = race_seeds(out / "driver", list(eval_seeds), laps=3, quiet=quiet)
+        chosen = selection["chosen"] if selection else "driver"
+        # each candidate once on the held-out tracks; driver.npz is a copy of the chosen one, so its race is that
+        for name in ("driver_imitation", "driver_ppo") if selection else ("driver",):
+            race = race_seeds(out / name, list(eval_seeds), laps=3, quiet=quiet or name != chosen)
+            if selection:
+                report[f"race_{name}"] = race
+            if name == chosen:
+                report["race"] = {**race, "driver": str(out / "driver.npz"), "candidate": chosen}
         (out / "race.json").write_text(json.dumps(report["race"], indent=1) + "\n")
-        for name in ("driver_imitation", "driver_ppo"):  # both candidates on the held-out tracks, for the record
-            if (out / f"{name}.npz").is_file():
-                report[f"race_{name}"] = race_seeds(out / name, list(eval_seeds), laps=3, quiet=True)
     (out / "train.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     return report
 

@@ -70,7 +70,10 @@ def race_seeds(stem, seeds: list[int], laps: int = 3, quiet: bool = False) -> di
 
     actor, params, meta = load_driver(Path(stem))
     env_meta = meta["env"]
-    track_cfg = TrackConfig(**meta["config"]["track"]) if "track" in meta.get("config", {}) else TrackConfig()
+    # JSON turned the config's tuples into lists: back to tuples, so the static config stays hashable
+    saved = meta.get("config", {}).get("track", {})
+    track_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+    track_cfg = TrackConfig(**track_fields)
     env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, frame_size=env_meta["frame_size"],
                             view_metres=env_meta["view_metres"]))
     env_params = env.default_params()

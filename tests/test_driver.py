@@ -75,21 +75,22 @@ def test_train_driver_writes_every_artefact(tiny_run):
 
 
 def test_export_load_gives_identical_actions(tiny_run):
-    actor, params, meta = load_driver(tiny_run / "driver")
-    checkpoint = np.load(tiny_run / "checkpoint.npz")
+    """The last checkpoint (actor + critic, written from the in-memory state) and the exported PPO driver,
+    loaded through `load_driver`, give bit-identical actions."""
+    from jaxrace import export
+
+    actor, params, meta = load_driver(tiny_run / "driver_ppo")
     assert meta["network"]["hidden"] == TINY.hidden
+    checkpoint, _ = export.load_params(tiny_run / "checkpoint")
     frames = jax.random.randint(jax.random.PRNGKey(3), (5, 2, 64, 64, 3), 0, 256).astype(jnp.uint8)
     carry = train.ResetLSTM.initial_carry(2, TINY.hidden)
     resets = jnp.zeros((5, 2), bool)
-    _, mean, _ = actor.apply(params, carry, frames, resets)
-    # the checkpoint holds actor and critic under actor/... and critic/...; the export is the actor alone
-    actor_keys = [k for k in checkpoint.files if k.startswith("actor/")]
-    driver = np.load(tiny_run / "driver_ppo.npz")  # the checkpoint is the last (PPO) state
-    assert sorted(k[len("actor/"):] for k in actor_keys) == sorted(driver.files)
-    for k in actor_keys:
-        np.testing.assert_array_equal(checkpoint[k], driver[k[len("actor/"):]])
-    _, mean_again, _ = actor.apply(jax.tree_util.tree_map(jnp.asarray, params), carry, frames, resets)
-    np.testing.assert_array_equal(np.asarray(mean), np.asarray(mean_again))
+    _, mean, log_std = actor.apply(jax.tree_util.tree_map(jnp.asarray, params), carry, frames, resets)
+    _, mean_ckpt, log_std_ckpt = actor.apply(jax.tree_util.tree_map(jnp.asarray, checkpoint["actor"]), carry,
+                                             frames, resets)
+    np.testing.assert_array_equal(np.asarray(mean), np.asarray(mean_ckpt))
+    np.testing.assert_array_equal(np.asarray(log_std), np.asarray(log_std_ckpt))
+    assert float(jnp.abs(mean).max()) > 0  # a real network output, not all zeros
 
 
 def test_race_reports_the_fields(tiny_run, capsys):
