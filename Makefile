@@ -2,14 +2,14 @@
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-EXTRAS ?= dev,viz,gym
+EXTRAS ?= dev,viz,gym,play
 # Compiled XLA programs persist across runs (tests, benches, training).
 export JAX_COMPILATION_CACHE_DIR ?= $(HOME)/.cache/jaxrace/jax
 
 comma := ,
 STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: help install train test test-all lint bench clean
+.PHONY: help install train race test test-all lint bench clean
 
 help:  ## list targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
@@ -26,6 +26,10 @@ install: $(STAMP)  ## create .venv with the pinned dependency set
 
 train: $(STAMP)  ## train the default config (driver, lap table on it, strategist) into runs/default (~40 min)
 	$(VENV)/bin/jaxrace train all --out runs/default --force
+
+race: $(STAMP)  ## the 10-lap race report of the committed pretrained driver + strategist against baselines (<1 min)
+	$(VENV)/bin/jaxrace race --driver experiments/pretrained/driver.npz --pit experiments/pretrained/pit.npz \
+		--seed 1000 --out runs/race --gif runs/race/pit_lap.gif --force
 
 test: $(STAMP)  ## run the default test suite (fast, small configs)
 	$(PY) -m pytest -n 2 --dist loadfile

@@ -98,7 +98,8 @@ def _add_train(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace existing exports in --out")
     p.add_argument("--preset", default=None,
                    help="driver: default | small | tiny (default: default); pit: fast | paper (default: fast)")
-    p.add_argument("--updates", type=positive_int, default=None, help="override the preset's PPO updates")
+    p.add_argument("--updates", type=non_negative_int, default=None,
+                   help="override the preset's PPO updates (driver: 0 = imitation only)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     pit = p.add_argument_group("pit")
     pit.add_argument("--seeds", type=positive_int, default=8, help="strategist seeds trained at once (vmapped)")
@@ -112,6 +113,10 @@ def _add_train(sub) -> None:
     drv.add_argument("--imitation-updates", type=non_negative_int, default=None,
                      help="override the preset's imitation (warm-start) updates")
     drv.add_argument("--envs", type=positive_int, default=None, help="override the preset's env batch")
+    drv.add_argument("--box-rate", type=float, default=None,
+                     help="probability that a decision on the approach to the pit entry asks for a stop "
+                     "(teaches the pit lane; ~0.02 boxes ~40%% of laps)")
+    drv.add_argument("--init-from", default=None, help="start the driver from this export (fine-tuning)")
     drv.add_argument("--devices", type=positive_int, default=1,
                      help="CPU host devices to shard the env batch over (1 measured faster, bench_train.py)")
     drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
@@ -123,12 +128,45 @@ def _add_train(sub) -> None:
 
 
 def _add_race(sub) -> None:
-    p = sub.add_parser("race", help="race an exported driver on held-out tracks; lap times against the limit")
+    p = sub.add_parser(
+        "race", help="race exported policies: with --pit the hierarchical 10-lap race report against baselines; "
+        "without, the driver alone on held-out tracks against the physical limit")
     p.add_argument("--driver", required=True, help="driver export (driver.npz, from `jaxrace train driver`)")
-    p.add_argument("--seeds", default="1000-1019", help="track seeds, e.g. 1000-1019 or 3,5,8")
-    p.add_argument("--laps", type=positive_int, default=3, help="laps per race")
+    p.add_argument("--pit", default=None, help="strategist export (pit.npz): race both layers together")
+    p.add_argument("--seed", type=non_negative_int, default=None, help="one track seed (default 1000 with --pit)")
+    p.add_argument("--seeds", default=None,
+                   help="track seeds to aggregate over, e.g. 1000-1019 or 3,5,8 (default 1000-1019 without --pit)")
+    p.add_argument("--laps", type=positive_int, default=None, help="laps per race (default 10 with --pit, else 3)")
+    p.add_argument("--table", default=None,
+                   help="the learned driver's lap table, for its DP plan and best threshold (default: the "
+                   "lap_table.json beside --pit, else the packaged expert table)")
+    p.add_argument("--mode", choices=["physical", "paper"], default="physical",
+                   help="resource model: physical (wear and burn from driving) or paper (the source paper's "
+                   "constant rates)")
+    p.add_argument("--thresholds", default=",".join(f"{t:.2f}" for t in (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4,
+                                                                         0.45, 0.5)),
+                   help="fixed thresholds on min(fuel, tire) also raced with the learned driver ('' = none)")
+    p.add_argument("--cars", type=positive_int, default=1,
+                   help="2-4: the hierarchical agent and baselines on one track from a grid, with contact")
+    p.add_argument("--human", default=None, help="lap CSV from `jaxrace play`: shown beside the model's laps")
+    p.add_argument("--out", default=None, help="folder for race.json, race.md and the PNG plots")
+    p.add_argument("--gif", default=None, help="also write a GIF of the hierarchical agent's pit-stop lap")
+    p.add_argument("--force", action="store_true", help="replace files in --out")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(run="jaxrace.race_cli:run_race")
+
+
+def _add_play(sub) -> None:
+    p = sub.add_parser("play", help="drive it yourself (pygame window, the `play` extra); lap times go to a CSV "
+                       "for `jaxrace race --human`")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="track seed (the track `race --seed` uses)")
+    p.add_argument("--laps", type=positive_int, default=3, help="laps of the race")
+    p.add_argument("--out", default="laps.csv", help="CSV of your laps (seed, lap, lap time, fuel, tire, pit)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument("--scale", type=positive_int, default=3, help="window = 192 px x SCALE per side (3 = 576 px)")
+    p.add_argument("--max-seconds", type=float, default=None, help="stop after this much simulated driving time")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(run="jaxrace.play:run_play")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_bench(sub)
     _add_calibrate(sub)
+    _add_play(sub)
     _add_race(sub)
     _add_render(sub)
     _add_train(sub)

@@ -44,14 +44,20 @@ def run_train_driver(args) -> dict:
         raise UsageError(f"{out / 'driver.npz'} already exists (pass --force to replace it)")
     config = driver_preset(args.preset)
     overrides = {k: v for k, v in (("num_updates", args.updates), ("imitation_updates", args.imitation_updates),
-                                   ("num_envs", args.envs)) if v is not None}
+                                   ("num_envs", args.envs), ("box_request_rate", args.box_rate)) if v is not None}
+    init_from = None
+    if args.init_from:
+        init_from = Path(args.init_from)
+        init_from = init_from.with_suffix("") if init_from.suffix in (".npz", ".json") else init_from
+        if not init_from.with_suffix(".npz").is_file():
+            raise UsageError(f"--init-from: no file {init_from.with_suffix('.npz')}")
     try:
         config = dataclasses.replace(config, **overrides)
     except ValueError as err:
         raise UsageError(str(err)) from None
     out.mkdir(parents=True, exist_ok=True)
     return train_driver(config, out, seed=args.seed, devices=args.devices, eval_seeds=args.eval_seeds,
-                        quiet=args.json, validation_seeds=args.validation_seeds)
+                        quiet=args.json, validation_seeds=args.validation_seeds, init_from=init_from)
 
 
 def _host_devices(wanted: int):
@@ -61,7 +67,9 @@ def _host_devices(wanted: int):
 
 
 def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=range(1000, 1020),
-                 quiet: bool = False, validation_seeds=VALIDATION_SEEDS) -> dict:
+                 quiet: bool = False, validation_seeds=VALIDATION_SEEDS, init_from: Path | None = None) -> dict:
+    """The host loop around the compiled chunks (see module docstring). init_from: a driver export of the
+    same architecture to start the actor from (fine-tuning); the critic starts fresh."""
     import jax
     import numpy as np
     from tqdm import tqdm
@@ -76,6 +84,8 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=
     if config.num_envs % len(mesh_devices):
         mesh_devices = mesh_devices[:1]
     runner = trainer.init(jax.random.PRNGKey(seed), env_params)
+    if init_from is not None:
+        runner = _start_from(export, runner, init_from, config)
     runner = train.shard_runner(runner, mesh_devices)
     phases = [("imitation", config.imitation_updates, True), ("ppo", config.num_updates, False)]
     metrics_path = out / "metrics.jsonl"
@@ -138,6 +148,8 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=
         "wall_s": time.perf_counter() - start,
         "decisions_per_s": done_updates * decisions_per_update / max(train_s, 1e-9),
         "final": history[-1] if history else None,
+        "init_from": None if init_from is None else str(init_from) + ".npz",
+        "box_request_rate": config.box_request_rate,
         "selection": selection,
     }
     if eval_seeds:
@@ -157,24 +169,47 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=
 
 
 def _select_driver(out: Path, final_stem: Path, quiet: bool, seeds=VALIDATION_SEEDS) -> dict | None:
-    """driver.npz = the better of the warm start and the PPO result on validation tracks: more laps completed
-    first, then the lower lap-time ratio. PPO trades safety for speed; this keeps it from costing laps."""
+    """driver.npz = the better of the warm start and the PPO result on validation tracks, judged the way it
+    is used: 10-lap races with the one stop the expert's lap table plans. More races finished first, then
+    the lower mean T_total over the tracks both finished. PPO trades safety for speed; a 3-lap race hid
+    what that costs over a race distance."""
     import shutil
 
-    from jaxrace.race_cli import race_seeds
+    from jaxrace import race_eval
 
     if final_stem.name == "driver":
         return None
+    races = {name: race_eval.race_plan(out / name, list(seeds)) for name in ("driver_imitation", "driver_ppo")}
+    both = [i for i in range(len(seeds)) if all(r["t_total_s"][i] is not None for r in races.values())]
     scores = {}
-    for name in ("driver_imitation", "driver_ppo"):
-        race = race_seeds(out / name, list(seeds), laps=2, quiet=True)
-        scores[name] = {"completion_rate": race["completion_rate"], "lap_time_ratio": race["lap_time_ratio"]}
-    best = max(scores, key=lambda n: (scores[n]["completion_rate"], -(scores[n]["lap_time_ratio"] or 1e9)))
+    for name, race in races.items():
+        common = [race["t_total_s"][i] for i in both]
+        scores[name] = {"finished": race["finished"], "races": len(seeds),
+                        "mean_t_total_s_common": sum(common) / len(common) if common else None}
+    best = max(scores, key=lambda n: (scores[n]["finished"], -(scores[n]["mean_t_total_s_common"] or 1e9)))
     for suffix in (".npz", ".json"):
         shutil.copyfile((out / best).with_suffix(suffix), (out / "driver").with_suffix(suffix))
     if not quiet:
-        print(f"validation tracks {list(seeds)}: {scores}; driver.npz = {best}", file=sys.stderr)
-    return {"validation_seeds": list(seeds), "scores": scores, "chosen": best}
+        print(f"validation tracks {list(seeds)} (10 laps, one stop): {scores}; driver.npz = {best}", file=sys.stderr)
+    return {"validation_seeds": list(seeds), "laps": race_eval.VALIDATION_LAPS, "plan": races["driver_ppo"]["plan"],
+            "scores": scores, "chosen": best}
+
+
+def _start_from(export, runner, stem: Path, config):
+    """The runner with its actor replaced by an export's (architecture checked array by array)."""
+    meta = export.load_metadata(stem)
+    if meta.get("layer") != "driver":
+        raise UsageError(f"--init-from: {stem}.json is not a driver export")
+    for key in ("frame_size", "view_metres", "action_repeat"):
+        if meta["env"].get(key) != getattr(config, key):
+            raise UsageError(f"--init-from: the export's {key} is {meta['env'].get(key)}, this run's "
+                             f"{getattr(config, key)}")
+    try:
+        actor, _ = export.load_params(stem, template=runner.train_state.params["actor"])
+    except export.ExportError as err:
+        raise UsageError(f"--init-from: {err}") from None
+    params = {**runner.train_state.params, "actor": actor}
+    return runner.replace(train_state=runner.train_state.replace(params=params))
 
 
 def _export_actor(export, stem: Path, runner, config, seed: int):
@@ -235,10 +270,40 @@ def run_train_all(args) -> dict:
     pit = train_pit_to(out, pit_train.preset("fast"), table_spec=table_source, seeds=8, seed=args.seed,
                        preset="fast", reward="race_time", force=True, quiet=args.json)
     report = {"driver": driver, "lap_table": table_source, "pit": pit}
+    _write_reward_curves(out, pit)
+    report["race"] = hierarchical_race(out, seed=RACE_SEED, quiet=args.json)
     (out / "report.md").write_text(race_report_markdown(report))
     if not args.json:
         print((out / "report.md").read_text())
     return report
+
+
+RACE_SEED = 1000  # the held-out track of the 10-lap race report at the end of `train all`
+
+
+def hierarchical_race(out: Path, seed: int = RACE_SEED, quiet: bool = False) -> dict:
+    """The 10-lap race report of the run's driver and strategist on a held-out track, in OUT/race/."""
+    from jaxrace.cli import build_parser
+    from jaxrace.hierarchy_cli import race_report
+
+    race_dir = out / "race"
+    args = build_parser().parse_args(["race", "--driver", str(out / "driver.npz"), "--pit", str(out / "pit.npz"),
+                                      "--seed", str(seed), "--out", str(race_dir), "--gif",
+                                      str(race_dir / "pit_lap.gif"), "--force"] + (["--json"] if quiet else []))
+    race_dir.mkdir(parents=True, exist_ok=True)
+    report = race_report(args, out / "driver", out / "pit", [seed], 10)
+    return {"dir": str(race_dir), "ranking": report["ranking"], "targets": report.get("targets"),
+            "t_total_s": {e["name"]: e["t_total_mean_s"] for e in report["entries"]},
+            "text": (race_dir / "race.md").read_text()}
+
+
+def _write_reward_curves(out: Path, pit: dict) -> None:
+    """OUT/reward_curves.png: reward per update and cumulative reward of both layers (the paper's Fig. 3-4)."""
+    from jaxrace import viz
+
+    history = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if line.strip()] \
+        if (out / "metrics.jsonl").is_file() else None
+    viz.write_reward_curves(out / "reward_curves.png", pit.get("reward_per_update"), history or None)
 
 
 def race_report_markdown(report: dict) -> str:
@@ -275,5 +340,12 @@ def race_report_markdown(report: dict) -> str:
         f"{t['best_threshold']:.2f} s | never pit {t['never_pit']:.2f} s",
         f"- gap to DP {100 * p['gap_to_dp']:.3f} %, DP plan (1 = box) {p['plans']['dp_optimal']}",
         "",
+        "Training curves: `curve.png` (driver), `reward_curves.png` (reward per update and cumulative, both layers).",
+        "",
     ]
+    race = report.get("race")
+    if race:
+        lines += ["## Both layers together: 10-lap race in the full environment (`race/`)", "",
+                  race["text"].split("\n", 2)[-1].strip(), "",
+                  "Plots: `race/race_lap_times.png`, `race/race_resources.png`; GIF: `race/pit_lap.gif`.", ""]
     return "\n".join(lines)

@@ -82,6 +82,10 @@ def paths_for(path: str | os.PathLike) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".npz"), stem.with_name(stem.name + ".json")
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 def _atomic_write(target: Path, write) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, temp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
@@ -90,6 +94,7 @@ def _atomic_write(target: Path, write) -> None:
             write(handle)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(temp, 0o666 & ~_UMASK)  # mkstemp makes it private; the result is an ordinary file
         os.replace(temp, target)
     except BaseException:
         Path(temp).unlink(missing_ok=True)
@@ -97,6 +102,11 @@ def _atomic_write(target: Path, write) -> None:
 
 
 # ------------------------------------------------------------------------------------------ save/load
+def atomic_write_text(target: str | os.PathLike, text: str) -> None:
+    """Write a text file so that a reader never sees half of it (temp file + rename)."""
+    _atomic_write(Path(target), lambda handle: handle.write(text.encode()))
+
+
 def save_params(
     path: str | os.PathLike,
     params: Mapping[str, Any],

@@ -53,10 +53,17 @@ PAPER_PPO = ppo.PPOConfig(
 PRESETS = ("fast", "paper")
 
 
+# Track lengths of the procedural generator span ~0.5x to ~1.6x their mean; fuel, wear and lap time follow.
+TRACK_LENGTH_SCALE = (0.5, 1.7)
+
+
 def preset(name: str = "fast", reward_mode: str = "race_time", race_laps: int = 10) -> PitTrainConfig:
     env = strategy.StrategyConfig(race_laps=race_laps, reward_mode=reward_mode)
     if name == "fast":
-        config = PitTrainConfig(env=env)
+        if reward_mode == "race_time":  # trained across track lengths, reading its lap's fuel and wear
+            env = dataclasses.replace(env, length_scale=TRACK_LENGTH_SCALE, observe_rates=True)
+        # 60 updates: every one of 8 seeds reaches the DP optimum of the driver's table (30: 7 of 8)
+        config = PitTrainConfig(env=env, num_updates=60 if reward_mode == "race_time" else 30)
         if reward_mode != "race_time":  # Eq. 5 rewards are O(100): the paper's discount keeps returns bounded
             config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, gamma=0.99))
         return config
@@ -94,9 +101,9 @@ def greedy_policy(network: PitMLP, params: Any):
 def make_train_parts(config: PitTrainConfig):
     """(init(key, table) -> Runner, run(runner, n_updates) -> (Runner, metrics per update)).
 
-    `run` is pure; jit it with n_updates static. Metrics (each (n_updates,)): PPO losses, the mean
-    T_total of races that finished during the rollout, and the greedy policy's T_total on the
-    evaluation race (lap 0, full).
+    `run` is pure; jit it with n_updates static. Metrics (each (n_updates,)): PPO losses, the mean reward per
+    decision of the rollout, the mean T_total of races that finished during the rollout, and the greedy policy's
+    T_total on the evaluation race (lap 0, full).
     """
     network = PitMLP(hidden=config.hidden)
     env_config = config.env
@@ -159,6 +166,7 @@ def make_train_parts(config: PitTrainConfig):
         races = jnp.sum(finished)
         greedy = strategy.rollout(greedy_policy(network, train_state.params), table, env_config)
         metrics = dict(losses)
+        metrics["mean_reward"] = jnp.mean(transitions.reward)
         metrics["rollout_t_total"] = jnp.sum(jnp.where(finished, race_time, 0.0)) / jnp.maximum(races, 1)
         metrics["greedy_t_total"] = greedy.t_total
         metrics["greedy_dnf"] = greedy.dnf

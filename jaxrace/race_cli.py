@@ -28,13 +28,40 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_race(args) -> dict:
-    seeds = parse_seeds(args.seeds)
-    path = Path(args.driver)
+def _stem(text: str, flag: str) -> Path:
+    path = Path(text)
     stem = path.with_suffix("") if path.suffix in (".npz", ".json") else path
     if not stem.with_suffix(".npz").is_file():
-        raise UsageError(f"--driver: no file {stem.with_suffix('.npz')}")
-    return race_seeds(stem, seeds, laps=args.laps, quiet=args.json)
+        raise UsageError(f"{flag}: no file {stem.with_suffix('.npz')}")
+    if not stem.with_suffix(".json").is_file():
+        raise UsageError(f"{flag}: no metadata file {stem.with_suffix('.json')} beside the .npz")
+    return stem
+
+
+def run_race(args) -> dict:
+    """`jaxrace race`: with --pit, the hierarchical race report; without, the driver alone against the limit."""
+    if args.seed is not None and args.seeds is not None:
+        raise UsageError("give --seed S or --seeds A-B, not both")
+    hierarchical = args.pit is not None
+    text = args.seeds if args.seeds is not None else (str(args.seed) if args.seed is not None else
+                                                      ("1000" if hierarchical else "1000-1019"))
+    seeds = parse_seeds(text)
+    laps = args.laps if args.laps is not None else (10 if hierarchical else 3)
+    driver = _stem(args.driver, "--driver")
+    if args.cars != 1 and not hierarchical:
+        raise UsageError("--cars needs --pit (a multi-car race is a hierarchical race)")
+    if not 1 <= args.cars <= 4:
+        raise UsageError(f"--cars must be 1 to 4, got {args.cars}")
+    if args.cars > 1 and len(seeds) != 1:
+        raise UsageError("--cars races one track: give --seed S")
+    if not hierarchical:
+        for flag in ("human", "out", "gif", "table"):
+            if getattr(args, flag, None):
+                raise UsageError(f"--{flag} needs --pit (it belongs to the hierarchical race report)")
+        return race_seeds(driver, seeds, laps=laps, quiet=args.json)
+    from jaxrace import hierarchy_cli
+
+    return hierarchy_cli.race_report(args, driver, _stem(args.pit, "--pit"), seeds, laps)
 
 
 def load_driver(stem: Path):
@@ -60,20 +87,25 @@ def load_driver(stem: Path):
     return actor, params, meta
 
 
+def saved_track_config(meta: dict):
+    """The TrackConfig a driver was trained on (its metadata), so it races tracks of the same kind."""
+    from jaxrace.sim.track import TrackConfig
+
+    # JSON turned the config's tuples into lists: back to tuples, so the static config stays hashable
+    saved = meta.get("config", {}).get("track", {})
+    return TrackConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+
+
 def race_seeds(stem, seeds: list[int], laps: int = 3, quiet: bool = False) -> dict:
     import jax
     import jax.numpy as jnp
 
     from jaxrace import evaluate
     from jaxrace.sim.env import EnvConfig, RaceEnv
-    from jaxrace.sim.track import TrackConfig
 
     actor, params, meta = load_driver(Path(stem))
     env_meta = meta["env"]
-    # JSON turned the config's tuples into lists: back to tuples, so the static config stays hashable
-    saved = meta.get("config", {}).get("track", {})
-    track_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
-    track_cfg = TrackConfig(**track_fields)
+    track_cfg = saved_track_config(meta)
     env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, frame_size=env_meta["frame_size"],
                             view_metres=env_meta["view_metres"]))
     env_params = env.default_params()

@@ -131,10 +131,18 @@ def default_lap_table() -> LapTable:
     return lap_table_from_dict(_packaged_table())
 
 
+def packaged_lap_length() -> float:
+    """Mean lap length (m) of the tracks the packaged table was measured on."""
+    return float(_packaged()["lap_length_m"])
+
+
 @functools.cache
+def _packaged() -> dict:
+    return json.loads(importlib.resources.files("jaxrace.data").joinpath(DEFAULT_TABLE).read_text())
+
+
 def _packaged_table() -> dict:
-    text = importlib.resources.files("jaxrace.data").joinpath(DEFAULT_TABLE).read_text()
-    return json.loads(text)["table"]
+    return _packaged()["table"]
 
 
 # ------------------------------------------------------------------------------------------ strategy env
@@ -149,6 +157,12 @@ class StrategyConfig:
     # per lap keeps rewards O(1); for any race that finishes the return is -(T_total - N * const) / scale.
     reward_scale_s: float = 10.0
     observe_laps_left: bool = True
+    # Tracks differ in length, and fuel, wear and lap time scale with it. Each training race draws a length
+    # factor from this range and scales the table's lap time, fuel and wear by it ((1, 1): the table as it is).
+    length_scale: tuple = (1.0, 1.0)
+    # Also observe this lap's fuel and wear (what a car on track measures over its last lap): with
+    # length_scale, the strategist can then tell a long track from a short one.
+    observe_rates: bool = False
     # Training aid: start episodes at a random lap with random levels, so states off the greedy path
     # are visited. The evaluation race always starts at lap 0, full.
     random_starts: bool = False
@@ -158,10 +172,14 @@ class StrategyConfig:
             raise ValueError(f"reward_mode must be one of {REWARD_MODES}, got {self.reward_mode!r}")
         if self.race_laps < 1:
             raise ValueError("race_laps must be >= 1")
+        lo, hi = self.length_scale
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"length_scale must be (lo, hi) with 0 < lo <= hi, got {self.length_scale}")
+        object.__setattr__(self, "length_scale", (float(lo), float(hi)))
 
     @property
     def obs_dim(self) -> int:
-        return 3 if self.observe_laps_left else 2
+        return 2 + int(self.observe_laps_left) + 2 * int(self.observe_rates)
 
 
 @struct.dataclass
@@ -172,11 +190,24 @@ class StrategyState:
     race_time: jax.Array  # simulated seconds so far (includes a DNF penalty)
     stops: jax.Array  # int32
     dnf: jax.Array  # bool
+    scale: jax.Array = 1.0  # this race's track-length factor on lap time, fuel and wear
+
+
+def lap_outcome(state: StrategyState, table: LapTable):
+    """(lap_time, fuel_used, tire_used) of the lap starting at the state's levels, on its track."""
+    lap_time, fuel_used, tire_used = table.lookup(state.fuel, state.tire)
+    return lap_time * state.scale, fuel_used * state.scale, tire_used * state.scale
+
+
+def scaled_table(table: LapTable, scale) -> LapTable:
+    """The table of a track `scale` times as long: lap time, fuel and wear per lap scaled; the stop is not."""
+    return table.replace(lap_time=table.lap_time * scale, fuel_used=table.fuel_used * scale,
+                         tire_used=table.tire_used * scale)
 
 
 def pit_entry_levels(state: StrategyState, table: LapTable) -> tuple[jax.Array, jax.Array]:
     """Fuel and tire the car will show at this lap's pit entry (>= 0)."""
-    _, fuel_used, tire_used = table.lookup(state.fuel, state.tire)
+    _, fuel_used, tire_used = lap_outcome(state, table)
     return jnp.maximum(state.fuel - fuel_used, 0.0), jnp.maximum(state.tire - tire_used, 0.0)
 
 
@@ -185,10 +216,13 @@ def observe(state: StrategyState, table: LapTable, config: StrategyConfig) -> ja
     features = [fuel, tire]
     if config.observe_laps_left:
         features.append((config.race_laps - state.lap) / config.race_laps)  # 1 on lap 1, 1/N on the last
+    if config.observe_rates:
+        _, fuel_used, tire_used = lap_outcome(state, table)
+        features += [fuel_used, tire_used]
     return jnp.stack(features, axis=-1).astype(jnp.float32)
 
 
-def start_state(fuel=1.0, tire=1.0, lap=0) -> StrategyState:
+def start_state(fuel=1.0, tire=1.0, lap=0, scale=1.0) -> StrategyState:
     return StrategyState(
         lap=jnp.asarray(lap, jnp.int32),
         fuel=jnp.asarray(fuel, jnp.float32),
@@ -196,19 +230,24 @@ def start_state(fuel=1.0, tire=1.0, lap=0) -> StrategyState:
         race_time=jnp.asarray(0.0, jnp.float32),
         stops=jnp.asarray(0, jnp.int32),
         dnf=jnp.asarray(False),
+        scale=jnp.asarray(scale, jnp.float32),
     )
 
 
 def reset(key: jax.Array, table: LapTable, config: StrategyConfig) -> tuple[jax.Array, StrategyState]:
+    k_start, k_scale = jax.random.split(key)
+    lo, hi = config.length_scale
+    scale = jax.random.uniform(k_scale, minval=lo, maxval=hi) if hi > lo else lo
     if config.random_starts:
-        k_lap, k_fuel, k_tire = jax.random.split(key, 3)
+        k_lap, k_fuel, k_tire = jax.random.split(k_start, 3)
         state = start_state(
             fuel=jax.random.uniform(k_fuel, minval=0.2, maxval=1.0),
             tire=jax.random.uniform(k_tire, minval=0.1, maxval=1.0),
             lap=jax.random.randint(k_lap, (), 0, config.race_laps),
+            scale=scale,
         )
     else:
-        state = start_state()
+        state = start_state(scale=scale)
     return observe(state, table, config), state
 
 
@@ -238,7 +277,7 @@ def step(
     A race always ends by termination (flag or DNF), so truncated is always False here.
     """
     del key  # the lap model is deterministic
-    lap_time, fuel_used, tire_used = table.lookup(state.fuel, state.tire)
+    lap_time, fuel_used, tire_used = lap_outcome(state, table)
     dnf = state.fuel < fuel_used
     box = (action == BOX) & ~dnf
     lap_seconds = jnp.where(dnf, config.dnf_penalty_s, lap_time + box * table.stop_cost)
@@ -252,9 +291,10 @@ def step(
         race_time=state.race_time + lap_seconds,
         stops=state.stops + box.astype(jnp.int32),
         dnf=dnf,
+        scale=state.scale,
     )
     if config.reward_mode == "race_time":
-        reward = -(lap_seconds - jnp.min(table.lap_time)) / config.reward_scale_s
+        reward = -(lap_seconds - jnp.min(table.lap_time) * state.scale) / config.reward_scale_s
     else:
         reward = paper_reward(action, fuel_at_entry, tire_at_entry, swapped=config.reward_mode == "paper_prose")
     terminated = dnf | (lap >= config.race_laps)
@@ -314,10 +354,22 @@ def seed_code_policy(obs):
 
 
 def best_threshold(table: LapTable, config: StrategyConfig, thetas: jax.Array | None = None):
-    """Grid search over theta; returns (best theta, its RaceResult). Ties go to the smallest theta."""
+    """Grid search over theta; returns (best theta, its RaceResult).
+
+    Many thetas tie (they give the same plan); the one returned is the middle of the tied thetas around the
+    first best one, so it sits as far as the grid allows from the levels where the plan changes. The smallest
+    tied theta would box only once the table says the tank is all but dry, which a real race (levels vary
+    from track to track) punishes by running out before the pit box.
+    """
     thetas = jnp.linspace(0.0, 1.0, 201) if thetas is None else thetas
     results = jax.vmap(lambda theta: rollout(threshold_policy(theta), table, config))(thetas)
-    best = jnp.argmin(results.t_total)
+    first = jnp.argmin(results.t_total)
+    same = jnp.all(results.actions == results.actions[first], axis=-1)
+    # the run of consecutive thetas with the first best one's plan
+    index = jnp.arange(thetas.shape[0])
+    lo = jnp.max(jnp.where(~same & (index < first), index, -1)) + 1
+    hi = jnp.min(jnp.where(~same & (index > first), index, thetas.shape[0])) - 1
+    best = (lo + hi) // 2
     return thetas[best], jax.tree_util.tree_map(lambda x: x[best], results)
 
 

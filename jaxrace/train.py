@@ -68,6 +68,10 @@ class DriverConfig:
     start_fuel: tuple | None = (0.3, 1.0)
     start_tire: tuple | None = (0.05, 1.0)
     crash_cost: float = 50.0  # the training env's one-off crash penalty (EnvParams.race.crash_cost)
+    # Box requests during training, so the driver learns the pit lane as the strategist will send it there:
+    # the probability that a decision inside the approach (decision point to pit entry) asks for a stop; the
+    # request latches in the env, the expert's labels slow for the lane. ~0.02 boxes ~40 % of laps.
+    box_request_rate: float = 0.02
     track_seed: int = 0
     track: TrackConfig = field(default_factory=TrackConfig)
     ppo: ppo.PPOConfig = field(
@@ -86,6 +90,8 @@ class DriverConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ValueError(f"DriverConfig.{name} must be an integer >= 0, got {v!r}")
+        if not 0.0 <= self.box_request_rate <= 1.0:
+            raise ValueError(f"DriverConfig.box_request_rate must be in [0, 1], got {self.box_request_rate}")
         if self.num_envs % self.ppo.num_minibatches:
             raise ValueError(
                 f"DriverConfig.num_envs ({self.num_envs}) must divide into ppo.num_minibatches "
@@ -176,7 +182,7 @@ class DriverTrainer:
 
         def step(carry, _):
             env_state, obs, done, lstm, ep_ret, key = carry
-            key, k_act, k_env, k_mix = jax.random.split(key, 4)
+            key, k_act, k_env, k_mix, k_box = jax.random.split(key, 5)
             frame, features = obs.frame[:, 0], obs.features[:, 0]
             lstm, mean, log_std = self.actor.apply(params["actor"], lstm, frame[None], done[None])
             dist = squashed_gaussian(mean[0], log_std)
@@ -197,8 +203,12 @@ class DriverTrainer:
             else:
                 executed = action
             keys = jax.random.split(k_env, cfg.num_envs)
+            box = None
+            if cfg.box_request_rate > 0:
+                box = (_approaching_pit(env_state, env_params)
+                       & (jax.random.uniform(k_box, (cfg.num_envs,)) < cfg.box_request_rate)).astype(jnp.float32)
             obs, env_state, reward, new_done, info = jax.vmap(self.wrapped.step, (0, 0, 0, None))(
-                keys, env_state, to_env_action(executed)[:, None, :], env_params
+                keys, env_state, to_env_action(executed, box)[:, None, :], env_params
             )
             reward = reward[:, 0]
             final_value = self.critic.apply(params["critic"], info["final_features"][:, 0])
@@ -214,6 +224,7 @@ class DriverTrainer:
                 "laps": info["lap_completed"][:, 0].sum(),
                 "lap_time_sum": jnp.where(info["lap_completed"][:, 0], info["lap_time"][:, 0], 0.0).sum(),
                 "crashes": (new_done & info["crashed"][:, 0]).sum(),
+                "pit_stops": info["pit_served"][:, 0].sum(),
                 "finishes": (new_done & info["finished"][:, 0]).sum(),
                 "reward": reward.mean(),
                 "speed": info["speed"][:, 0].mean(),
@@ -333,6 +344,13 @@ class DriverTrainer:
         return runner.replace(train_state=state)
 
 
+def _approaching_pit(env_state, env_params):
+    """(B,) car 0 between the strategist's decision point and the pit entry."""
+    track, s = env_state.track, env_state.race.s[:, 0]
+    to_entry = jnp.mod(track.pit_start - s, track.length)
+    return to_entry <= env_params.race.decision_distance
+
+
 def _summarise(stats):
     total = {k: v.sum() for k, v in stats.items()}
     episodes = jnp.maximum(total["episodes"], 1)
@@ -343,6 +361,7 @@ def _summarise(stats):
         "laps": total["laps"],
         "lap_time": jnp.where(total["laps"] > 0, total["lap_time_sum"] / laps, jnp.nan),
         "crash_rate": total["crashes"] / episodes,
+        "pit_stops": total["pit_stops"],
         "finish_rate": total["finishes"] / episodes,
         "reward": stats["reward"].mean(),
         "speed": stats["speed"].mean(),

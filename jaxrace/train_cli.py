@@ -67,6 +67,8 @@ def _train_pit(args, npz_path: Path) -> dict:
 
     config = pit_train.preset(args.preset, args.reward)
     if args.updates is not None:
+        if args.updates < 1:
+            raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
     return train_pit_to(npz_path.parent, config, table_spec=args.table, seeds=args.seeds, seed=args.seed,
                         preset=args.preset, reward=args.reward, force=args.force, quiet=args.json)
@@ -100,6 +102,13 @@ def train_pit_to(out_dir: Path, config, *, table_spec: str, seeds: int, seed: in
     best_params = jax.tree_util.tree_map(lambda x: np.asarray(x[best]), params)
     npz, meta = export.save_params(Path(out_dir) / "pit", best_params, metadata, force=force)
     result["out"] = {"params": str(npz), "metadata": str(meta)}
+    try:
+        from jaxrace import viz
+
+        viz.write_reward_curves(Path(out_dir) / "reward_curves.png", result["reward_per_update"])
+        result["out"]["reward_curves"] = str(Path(out_dir) / "reward_curves.png")
+    except ImportError:  # matplotlib is the viz extra
+        pass
     if not quiet:
         _print_table(result)
     return result
@@ -154,12 +163,13 @@ def train_and_compare(config, seeds: int = 8, seed: int = 0, table=None, progres
 
     train_start = time.perf_counter()
     runner = init_seeds(keys, table)
-    greedy = []
+    greedy, rewards = [], []
     with tqdm(total=config.num_updates, desc=f"train pit ({seeds} seeds)", unit="update", file=sys.stderr,
               leave=False, disable=not progress) as bar:
         for _ in range(config.num_updates // chunk):
             runner, metrics = run_chunk(runner)
             greedy.append(np.asarray(metrics["greedy_t_total"]))  # blocks: the bar shows real progress
+            rewards.append(np.asarray(metrics["mean_reward"]))
             bar.update(chunk)
             bar.set_postfix(t_total=f"{greedy[-1][:, -1].mean():.2f}")
     train_s = time.perf_counter() - train_start
@@ -200,6 +210,8 @@ def train_and_compare(config, seeds: int = 8, seed: int = 0, table=None, progres
             "best_threshold": [int(a) for a in threshold.actions],
         },
         "learning_curve_t_total": [float(t) for t in curve],
+        # (seeds, updates): mean reward per decision in each update's rollout (the paper's Fig. 3-4)
+        "reward_per_update": np.concatenate(rewards, axis=1).round(5).tolist(),
         # seconds from the start (compile included) until the seed-mean greedy T_total was within 1% of
         # DP, taking updates as evenly spaced over train_s; null if it never was
         "within_1pct_s": (compile_s + train_s * (within[0] + 1) / config.num_updates) if within.size else None,

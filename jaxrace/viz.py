@@ -219,3 +219,135 @@ def render_command(args) -> dict:
     print(f"wrote {out} ({result['frames']} frames, lap {_clock(result['lap_time_s'])}"
           + (f"), {args.map}" if args.map else ")"))
     return result
+
+
+# ------------------------------------------------------------------------------------------ race reports
+_STYLE = {"learned driver + learned strategist": ("tab:red", "o"), "learned driver + DP-optimal plan": ("black", "s"),
+          "learned driver + DP plan for the track": ("tab:purple", "v"),
+          "learned driver + best threshold": ("tab:blue", "^"), "learned driver + never pit": ("tab:gray", "x"),
+          "expert driver + best threshold": ("tab:green", "D")}
+
+
+def _main_entries(report: dict) -> list:
+    """The entries a race plot draws: all but the threshold sweep (left to the ranking table)."""
+    return [r for r in report["entries"] if not r["sweep"]]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def write_race_lap_times(path, report: dict, track_index: int = 0) -> None:
+    """Lap time per lap of each main entry on one track of a race report; laps with a stop are filled."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4.8))
+    seed = report["seeds"][track_index]
+    for row in _main_entries(report):
+        race = row["races"][track_index]
+        colour, marker = _STYLE.get(row["name"], (None, "o"))
+        laps = [r["lap"] for r in race["laps"]]
+        times = [r["lap_time_s"] for r in race["laps"]]
+        total = "DNF" if race["t_total_s"] is None else f"T_total {race['t_total_s']:.1f} s"
+        line, = ax.plot(laps, times, marker=marker, color=colour, mfc="none", lw=1.2,
+                        label=f"{row['name']} ({total}, {race['stops']} stops)")
+        pits = [(r["lap"], r["lap_time_s"]) for r in race["laps"] if r["pit"]]
+        if pits:
+            ax.plot(*zip(*pits), marker=marker, ls="none", color=line.get_color(), ms=9)
+    ax.set_xlabel("lap")
+    ax.set_ylabel("lap time (s, simulated; a stop adds the 15 s pit time)")
+    ax.set_title(f"Lap times, track {seed}, {report['laps']} laps (filled marker = pit stop in that lap)", fontsize=10)
+    ax.set_xticks(range(1, report["laps"] + 1))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="center left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_race_resources(path, report: dict, track_index: int = 0) -> None:
+    """Fuel and tire over the race for the main entries on one track; dotted lines mark the stops."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    seed = report["seeds"][track_index]
+    for row in _main_entries(report):
+        race = row["races"][track_index]
+        trace = race.get("trace")
+        if not trace or not trace["race_time"]:
+            continue
+        colour, _ = _STYLE.get(row["name"], (None, "o"))
+        t = np.asarray(trace["race_time"])
+        served = np.flatnonzero(np.asarray(trace["pit_served"], bool))
+        for ax, key in zip(axes, ("fuel", "tire")):
+            level = 100 * np.asarray(trace[key], np.float64)
+            # the clock jumps by the pit time at a stop: break the line there (no fake slope across the stop)
+            # and draw the refill as a vertical step at the end of the stationary time
+            tt, yy = t.astype(np.float64), level
+            for k in served[::-1]:
+                if k > 0:
+                    tt = np.insert(tt, k, [t[k - 1], np.nan, t[k]])
+                    yy = np.insert(yy, k, [level[k - 1], np.nan, level[k - 1]])
+            line, = ax.plot(tt, yy, color=colour, lw=1.3, label=row["name"])
+            for k in served:
+                ax.axvline(t[k], color=line.get_color(), ls=":", lw=1)
+                if k > 0:
+                    ax.plot([t[k], t[k]], [level[k - 1], level[k]], color=line.get_color(), lw=1.3)
+    axes[0].set_ylabel("fuel (% of a tank)")
+    axes[1].set_ylabel("tire (% of a new set)")
+    axes[1].set_xlabel("race time (s, simulated)")
+    axes[0].set_title(f"Fuel and tire over the race, track {seed} (gap then refill = the 15 s pit stop; "
+                      "dotted = car leaves the box)", fontsize=10)
+    for ax in axes:
+        ax.set_ylim(0, 102)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_reward_curves(path, pit_rewards=None, driver_history=None) -> None:
+    """The source paper's Fig. 3-4 for our runs: reward per update and cumulative reward, for the strategist
+    (mean over its seeds) and the driver (mean episode return per chunk of updates)."""
+    plt = _pyplot()
+    panels = [p for p in (("strategist", pit_rewards), ("driver", driver_history)) if p[1] is not None]
+    if not panels:
+        raise ValueError("nothing to plot: give pit_rewards or driver_history")
+    fig, axes = plt.subplots(len(panels), 2, figsize=(10, 3.4 * len(panels)), squeeze=False)
+    for (name, data), (ax_r, ax_c) in zip(panels, axes):
+        if name == "strategist":
+            rewards = np.atleast_2d(np.asarray(data, np.float64))  # (seeds, updates)
+            x = np.arange(1, rewards.shape[1] + 1)
+            mean = rewards.mean(0)
+            ax_r.plot(x, mean, color="tab:red")
+            if rewards.shape[0] > 1:
+                ax_r.fill_between(x, rewards.min(0), rewards.max(0), color="tab:red", alpha=0.2, label="seed range")
+                ax_r.legend(fontsize=8)
+            ax_c.plot(x, np.cumsum(mean), color="tab:red")
+            ax_r.set_ylabel("mean reward per decision")
+            xlabel = "PPO update"
+        else:
+            x = np.asarray([r["update"] for r in data])
+            ret = np.asarray([r["episode_return"] for r in data])
+            phases = [r["phase"] for r in data]
+            for phase, colour in (("imitation", "tab:orange"), ("ppo", "tab:blue")):
+                mask = np.asarray([p == phase for p in phases])
+                if mask.any():
+                    ax_r.plot(x[mask], ret[mask], ".-", color=colour, label=phase)
+            ax_r.legend(fontsize=8)
+            ax_c.plot(x, np.cumsum(ret), color="tab:blue")
+            ax_r.set_ylabel("mean episode return")
+            xlabel = "update"
+        ax_r.set_title(f"{name}: reward per update", fontsize=10)
+        ax_c.set_title(f"{name}: cumulative reward", fontsize=10)
+        ax_c.set_ylabel("cumulative")
+        for ax in (ax_r, ax_c):
+            ax.set_xlabel(xlabel)
+            ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -223,3 +223,37 @@ def test_baselines_on_the_default_race(table):
     assert not bool(threshold.dnf) and 0 < float(theta) < 1
     for result in (threshold, seed_rule, never):
         assert float(result.t_total) >= float(dp.t_total) - 1e-3
+
+
+# ------------------------------------------------------------------------------- track length and rates
+def test_length_scale_scales_the_lap_and_is_observed(table):
+    config = dataclasses.replace(CONFIG, length_scale=(0.5, 1.7), observe_rates=True)
+    assert config.obs_dim == 5
+    short, long = S.start_state(scale=0.5), S.start_state(scale=1.5)
+    base = [float(x) for x in table.lookup(jnp.asarray(1.0), jnp.asarray(1.0))]
+    for state, k in ((short, 0.5), (long, 1.5)):
+        obs = S.observe(state, table, config)
+        np.testing.assert_allclose(obs[3:], [k * base[1], k * base[2]], rtol=1e-5)  # this lap's fuel and wear
+        _, _, _, _, _, info = S.step(jax.random.PRNGKey(0), state, jnp.asarray(S.STAY_OUT), table, config)
+        assert float(info["lap_seconds"]) == pytest.approx(k * base[0], rel=1e-5)
+    # the DP on a scaled table equals the env raced at that scale
+    scaled = S.scaled_table(table, 1.5)
+    dp = S.dp_optimum(scaled, CONFIG)
+    raced = S.rollout(lambda obs, plan=dp.plan: jnp.asarray(0), table, CONFIG, S.start_state(scale=1.5))
+    never = S.rollout(S.never_pit_policy, scaled, CONFIG)
+    assert float(raced.t_total) == pytest.approx(float(never.t_total), rel=1e-5)
+    # resets draw the scale from the range
+    scales = jax.vmap(lambda k: S.reset(k, table, config)[1].scale)(jax.random.split(jax.random.PRNGKey(1), 256))
+    assert 0.5 <= float(scales.min()) < 0.6 and 1.6 < float(scales.max()) <= 1.7
+    with pytest.raises(ValueError, match="length_scale"):
+        dataclasses.replace(CONFIG, length_scale=(0.0, 1.0))
+
+
+def test_best_threshold_sits_inside_its_tie(table):
+    thetas = jnp.linspace(0.0, 1.0, 201)
+    theta, best = S.best_threshold(table, CONFIG, thetas)
+    same = [bool(jnp.all(S.rollout(S.threshold_policy(t), table, CONFIG).actions == best.actions))
+            for t in (float(theta) - 0.01, float(theta) + 0.01)]
+    assert all(same)  # its neighbours give the same plan: not at the edge of the tie
+    results = jax.vmap(lambda t: S.rollout(S.threshold_policy(t), table, CONFIG).t_total)(thetas)
+    assert float(best.t_total) == pytest.approx(float(results.min()), rel=1e-6)

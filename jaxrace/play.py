@@ -1,0 +1,455 @@
+"""`jaxrace play`: drive the car yourself with the keyboard, on the track `jaxrace race --seed S` uses.
+
+The window shows the frame the agent sees (same renderer, same HUD strip at the bottom), rendered at
+`frame_size` pixels (192 by default, with a 96 m view) and scaled up by an integer `scale` (window =
+frame_size * scale pixels per side; 3 -> 576 px). Text drawn by pygame over it: lap k/N, the running lap time,
+the last lap, the race clock, fuel, tire, speed, stops and BOX while a stop is requested.
+
+Keys: LEFT / RIGHT (or A / D) steer (ramped: full lock in about 0.17 s), UP (W) throttle, DOWN (S) brake,
+ENTER asks for a pit stop this lap (it latches until served in the pit section, just before the line), ESC or
+closing the window quits. Each window frame advances `steps_per_frame` physics steps of dt = 0.02 s (2 -> 25
+frames per second of real time, kept to real time by pygame's clock).
+
+Every completed lap is a row of the CSV (rewritten atomically, temp file + rename, after each lap and when the
+race ends however it ends):
+
+    seed,lap,lap_time_s,fuel,tire,pitted,race_time_s
+
+fuel and tire are the levels at the line (0..1), pitted is 1 when a stop was served during that lap, race_time_s
+the race clock at the line (pit time included, as in the lap time). `read_laps_csv` reads it back (for
+`jaxrace race --human laps.csv`).
+
+pygame is the `play` extra and is imported only here, when a race starts; jax too, so bad flags are reported
+before anything opens or compiles.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import math
+import os
+from pathlib import Path
+
+CSV_COLUMNS = ("seed", "lap", "lap_time_s", "fuel", "tire", "pitted", "race_time_s")
+DEFAULT_FRAME_SIZE = 192  # rendered pixels per side (the driver trains on 64; a person needs more)
+DEFAULT_SCALE = 3  # window = frame_size * scale pixels per side (576 px)
+DEFAULT_VIEW_METRES = 96.0  # as the render GIFs: a person sees the corners coming
+DEFAULT_TEXTURE = 2048
+STEPS_PER_FRAME = 2  # physics steps per window frame: 25 fps at dt = 0.02 s
+STEER_RATE = 6.0  # steering units per second the keys move the wheel (0 -> full lock in 1/6 s)
+NO_TIME_LIMIT = 1_000_000_000  # env max_steps for play: only the flag, a crash, a stall or the player ends it
+INSTALL_HINT = "pygame is not installed: pip install -e '.[play]'"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The CLI face
+
+
+def run_play(args) -> dict:
+    """`jaxrace play`: check the flags, then race (see module docstring). Returns the summary of `play`."""
+    from jaxrace.cli import UsageError
+
+    seed, laps, scale = int(args.seed), int(args.laps), int(args.scale)
+    max_seconds = getattr(args, "max_seconds", None)
+    if seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {seed}")
+    if laps < 1:
+        raise UsageError(f"--laps must be >= 1, got {laps}")
+    if not 1 <= scale <= 16:
+        raise UsageError(f"--scale must be an integer from 1 to 16, got {scale}")
+    if max_seconds is not None and not (math.isfinite(max_seconds) and max_seconds > 0):
+        raise UsageError(f"--max-seconds must be > 0, got {max_seconds}")
+    out = check_out_path(args.out, force=bool(getattr(args, "force", False)))
+    try:
+        _import_pygame()
+    except ImportError:
+        raise UsageError(INSTALL_HINT) from None
+    result = play(seed, laps, max_seconds=max_seconds, out=out, scale=scale)
+    if not getattr(args, "json", False):
+        print(summary_line(result))
+    return result
+
+
+def check_out_path(out, force: bool = False) -> Path:
+    """The CSV path, or UsageError: it exists without force, is a folder, or its folder is missing/read-only."""
+    from jaxrace.cli import UsageError
+
+    path = Path(out)
+    if path.suffix.lower() != ".csv":
+        raise UsageError(f"--out must be a .csv file, got {str(out)!r}")
+    if path.is_dir():
+        raise UsageError(f"--out {str(out)!r} is a folder")
+    if path.exists() and not force:
+        raise UsageError(f"{str(out)!r} exists; pass --force to overwrite it")
+    parent = path.parent
+    if not parent.is_dir():
+        raise UsageError(f"folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise UsageError(f"cannot write {str(out)!r} (no permission)")
+    return path
+
+
+def summary_line(result: dict) -> str:
+    times = result["lap_times_s"]
+    best = f", best lap {_clock(min(times))}" if times else ""
+    return (f"play: seed {result['seed']}, {result['laps_completed']}/{result['laps']} laps{best}, "
+            f"race {_clock(result['race_time_s'])} ({result['ended']}), {result['pit_stops']} stops "
+            f"-> {result['csv']}")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The lap file
+
+
+def write_laps_csv(path, seed: int, rows: list[dict]) -> None:
+    """Write the lap rows atomically: a temp file beside `path`, then rename over it."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_COLUMNS)
+        for r in rows:
+            w.writerow([int(seed), int(r["lap"]), f"{r['lap_time_s']:.4f}", f"{r['fuel']:.5f}", f"{r['tire']:.5f}",
+                        int(bool(r["pitted"])), f"{r['race_time_s']:.4f}"])
+    os.replace(tmp, path)
+
+
+def read_laps_csv(path) -> dict:
+    """{"seed": int, "laps": [{"lap", "lap_time_s", "fuel", "tire", "pitted" (bool), "race_time_s"}, ...]}.
+
+    ValueError (one line naming the file) for anything that is not a lap file of one human race: unreadable,
+    empty, no laps, missing columns, a value that is not a number (or not a whole number for seed, lap and
+    pitted), mixed seeds, laps not counting up from 1, negative times, fuel or tire outside 0..1.
+    """
+    name = str(path)
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames
+            rows = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ValueError(f"{name}: cannot read it as CSV ({err})") from None
+    if not header:
+        raise ValueError(f"{name}: empty file (expected the header {','.join(CSV_COLUMNS)})")
+    header = [h.strip() for h in header]
+    missing = [c for c in CSV_COLUMNS if c not in header]
+    if missing:
+        raise ValueError(f"{name}: missing column(s) {', '.join(missing)} (expected {','.join(CSV_COLUMNS)})")
+    if not rows:
+        raise ValueError(f"{name}: no laps (only the header)")
+
+    def number(row, line, column, whole=False):
+        text = (row.get(column) or "").strip()
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{name} line {line}: {column} is not a number ({text!r})") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{name} line {line}: {column} is not finite ({text!r})")
+        if whole:
+            if value != int(value):
+                raise ValueError(f"{name} line {line}: {column} must be a whole number ({text!r})")
+            return int(value)
+        return value
+
+    seeds, laps = set(), []
+    for line, row in enumerate((dict(zip(header, r.values())) for r in rows), start=2):
+        if None in row.values() or len(row) < len(header):
+            raise ValueError(f"{name} line {line}: too few fields")
+        seeds.add(number(row, line, "seed", whole=True))
+        lap = {
+            "lap": number(row, line, "lap", whole=True),
+            "lap_time_s": number(row, line, "lap_time_s"),
+            "fuel": number(row, line, "fuel"),
+            "tire": number(row, line, "tire"),
+            "pitted": number(row, line, "pitted", whole=True),
+            "race_time_s": number(row, line, "race_time_s"),
+        }
+        if lap["lap"] != len(laps) + 1:
+            raise ValueError(f"{name} line {line}: lap {lap['lap']}, expected {len(laps) + 1} (laps count up from 1)")
+        if lap["pitted"] not in (0, 1):
+            raise ValueError(f"{name} line {line}: pitted must be 0 or 1, got {lap['pitted']}")
+        if not lap["lap_time_s"] > 0 or lap["race_time_s"] < lap["lap_time_s"] - 1e-3:
+            raise ValueError(f"{name} line {line}: lap_time_s must be > 0 and at most race_time_s")
+        for key in ("fuel", "tire"):
+            if not 0.0 <= lap[key] <= 1.0:
+                raise ValueError(f"{name} line {line}: {key} must be in 0..1, got {lap[key]}")
+        lap["pitted"] = bool(lap["pitted"])
+        laps.append(lap)
+    if len(seeds) > 1:
+        raise ValueError(f"{name}: laps from several track seeds {sorted(seeds)} (one race per file)")
+    return {"seed": seeds.pop(), "laps": laps}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Keys
+
+
+def key_action(pressed, steer: float, frame_dt: float, rate: float = STEER_RATE):
+    """(steer, throttle, brake) from the held keys; steer ramps from its last value at `rate` per second.
+
+    Positive steer turns left (yaw grows, jaxrace.sim.car; the view's left is the car's left), so LEFT is +1.
+    """
+    import pygame
+
+    def held(*keys):
+        return any(bool(pressed[k]) for k in keys)
+
+    target = float(held(pygame.K_LEFT, pygame.K_a)) - float(held(pygame.K_RIGHT, pygame.K_d))
+    step = rate * frame_dt
+    steer = steer + min(max(target - steer, -step), step)
+    throttle = 1.0 if held(pygame.K_UP, pygame.K_w) else 0.0
+    brake = 1.0 if held(pygame.K_DOWN, pygame.K_s) else 0.0
+    return steer, throttle, brake
+
+
+def _import_pygame():
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    import pygame
+
+    return pygame
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Compiled programs (cached per static config, so repeated races in one process compile once)
+
+
+@functools.lru_cache(maxsize=8)
+def _programs(config, steps_per_frame: int, autopilot):
+    """(make_track(seed), reset(track, params), advance(state, params, action, box, key))."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxrace.evaluate import held_out_track
+    from jaxrace.sim.env import RaceEnv
+
+    env = RaceEnv(config)
+
+    def make_track(seed):
+        return held_out_track(seed, config.track)
+
+    def reset(track, params):
+        obs, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
+        return state, obs.frame[0]
+
+    def advance(state, params, action, box, key):
+        """`steps_per_frame` physics steps under the held action (or the autopilot's, with the box request
+        of the keys added). Per-step scalars of car 0 for the laps, then the frame of the last state."""
+
+        def one(state, k):
+            a = action if autopilot is None else autopilot(state, params)
+            a = jnp.asarray(a, jnp.float32).reshape(1, 4)
+            a = a.at[:, 3].set(jnp.maximum(a[:, 3], box))
+            _, state, _, done, info = env.step(k, state, a, params)
+            race = state.race
+            out = {
+                "lap": info["lap"][0],
+                "lap_completed": info["lap_completed"][0],
+                "lap_time": info["lap_time"][0],
+                "line_time": race.lap_start_time[0],  # the race clock at the last line crossed
+                "race_time": info["race_time"][0],
+                "fuel": info["fuel"][0],
+                "tire": info["tire"][0],
+                "pit_stops": info["pit_stops"][0],
+                "pit_served": info["pit_served"][0],
+                "box_pending": info["box_pending"][0],
+                "speed": info["speed"][0],
+                "finished": info["finished"][0],
+                "crashed": info["crashed"][0],
+                "stalled": info["stalled"][0],
+                "truncated": info["truncated"],
+                "done": done,
+            }
+            return state, out
+
+        state, steps = jax.lax.scan(one, state, jax.random.split(key, steps_per_frame))
+        # the frames inside the scan are dead code (XLA drops them): render the last state only
+        return state, env.render(state, params)[0], steps
+
+    return jax.jit(make_track), jax.jit(reset), jax.jit(advance)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The race
+
+
+def play(seed: int, laps: int, *, keys=None, events=None, max_seconds: float | None = None,
+         out="laps.csv", scale: int = DEFAULT_SCALE, realtime: bool = True, autopilot=None,
+         frame_size: int = DEFAULT_FRAME_SIZE, texture_size: int = DEFAULT_TEXTURE,
+         steps_per_frame: int = STEPS_PER_FRAME) -> dict:
+    """Race `laps` laps on the track of `seed` in a pygame window; returns the summary dict.
+
+    keys(): the held keys, indexable by pygame key constants (default pygame.key.get_pressed).
+    events(): the new pygame events (default pygame.event.get): KEYDOWN ESC or QUIT quits, KEYDOWN RETURN
+        (or keypad ENTER) asks for a pit stop. Either can be scripted for a headless run (SDL_VIDEODRIVER=dummy).
+    max_seconds: stop after this much driving (physics steps x dt; the 15 s a stop adds to the race clock
+        does not count). realtime=False runs as fast as it can (tests), otherwise the window is held to dt.
+    autopilot(state, params) -> (1, 4) action: drives instead of the keys (tests); ENTER still adds a box
+        request. Traced inside the compiled step, and a compile-cache key, so pass the same function to reuse.
+
+    The CSV at `out` is rewritten after every lap and when the race ends (however it ends), so it always holds
+    the laps done so far. Returned: seed, laps, laps_completed, lap_times_s, race_time_s, finished, csv,
+    pit_stops, box_pending (a stop requested and not yet served at the end), ended ("flag", "crash", "stall",
+    "quit", "time" or "limit").
+    """
+    pygame = _import_pygame()
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxrace.sim.env import EnvConfig, RaceEnv
+
+    out = Path(out)
+    config = EnvConfig(num_cars=1, frame_size=frame_size, view_metres=DEFAULT_VIEW_METRES,
+                       texture_size=texture_size)
+    make_track, reset, advance = _programs(config, steps_per_frame, autopilot)
+    params = RaceEnv(config).default_params(num_laps=laps, max_steps=NO_TIME_LIMIT)
+    dt = float(params.race.dt)
+    frame_dt = dt * steps_per_frame
+    max_steps = None if max_seconds is None else int(math.ceil(max_seconds / dt - 1e-6))
+    keys = keys or pygame.key.get_pressed
+    events = events or pygame.event.get
+
+    rows: list[dict] = []
+    summary = {"seed": int(seed), "laps": int(laps), "laps_completed": 0, "lap_times_s": [], "race_time_s": 0.0,
+               "finished": False, "csv": str(out), "pit_stops": 0, "box_pending": False, "ended": "quit"}
+    started = False  # the CSV is touched only once a race has started (not when the window fails)
+    pygame.display.init()
+    pygame.font.init()
+    try:
+        side = frame_size * scale
+        try:
+            screen = pygame.display.set_mode((side, side))
+        except pygame.error as err:
+            from jaxrace.cli import UsageError
+
+            raise UsageError(f"cannot open a window ({err}); a display is needed to play") from None
+        pygame.display.set_caption(f"jaxrace play - seed {seed} - arrows drive, Enter: box this lap, Esc: quit")
+        font = pygame.font.Font(None, max(14, side // 26))
+        big = pygame.font.Font(None, max(20, side // 10))
+        _banner(pygame, screen, big, "compiling ...")
+        pygame.event.pump()
+
+        track = make_track(jnp.asarray(seed, jnp.int32))
+        state, frame = reset(track, params)
+        key = jax.random.PRNGKey(seed + 1)
+        zero = jnp.zeros((1, 4), jnp.float32)
+        jax.block_until_ready(advance(state, params, zero, jnp.float32(0.0), key))  # compile before the clock
+
+        started = True
+        clock = pygame.time.Clock()
+        tele = {"lap": 0, "lap_time": 0.0, "line_time": 0.0, "race_time": 0.0, "fuel": 1.0, "tire": 1.0,
+                "pit_stops": 0, "box_pending": False, "speed": 0.0}
+        frame = np.asarray(frame)
+        steer, steps, stops_at_lap_start, ended = 0.0, 0, 0, None
+        while ended is None:
+            box = 0.0
+            for ev in events():
+                if ev.type == pygame.QUIT or (ev.type == pygame.KEYDOWN and ev.key == pygame.K_ESCAPE):
+                    ended = "quit"
+                elif ev.type == pygame.KEYDOWN and ev.key in (pygame.K_RETURN, pygame.K_KP_ENTER):
+                    box = 1.0
+            if ended:
+                break
+            steer, throttle, brake = key_action(keys(), steer, frame_dt)
+            action = jnp.asarray([[steer, throttle, brake, 0.0]], jnp.float32)
+            key, k = jax.random.split(key)
+            state, frame, per_step = advance(state, params, action, jnp.float32(box), k)
+            per_step, frame = jax.device_get((per_step, frame))
+            steps += steps_per_frame
+            for i in range(steps_per_frame):
+                if per_step["lap_completed"][i]:
+                    stops = int(per_step["pit_stops"][i])
+                    rows.append({"lap": int(per_step["lap"][i]), "lap_time_s": float(per_step["lap_time"][i]),
+                                 "fuel": float(per_step["fuel"][i]), "tire": float(per_step["tire"][i]),
+                                 "pitted": stops > stops_at_lap_start,
+                                 "race_time_s": float(per_step["line_time"][i])})
+                    stops_at_lap_start = stops
+                    write_laps_csv(out, seed, rows)
+            tele = {name: per_step[name][-1].item() for name in tele}
+            if per_step["finished"][-1]:
+                ended = "flag"
+            elif per_step["crashed"][-1]:
+                ended = "crash"
+            elif per_step["stalled"][-1]:
+                ended = "stall"
+            elif per_step["done"][-1]:
+                ended = "limit"
+            elif max_steps is not None and steps >= max_steps:
+                ended = "time"
+            _draw(pygame, screen, font, frame, tele, laps)
+            pygame.display.flip()
+            if realtime:
+                clock.tick(1.0 / frame_dt)
+        summary.update(ended=ended, pit_stops=int(tele["pit_stops"]), box_pending=bool(tele["box_pending"]),
+                       race_time_s=float(tele["line_time"] if ended == "flag" else tele["race_time"]))
+        if realtime and ended in ("flag", "crash", "stall"):
+            text = {"flag": f"FINISHED {_clock(summary['race_time_s'])}", "crash": "CRASHED",
+                    "stall": "OUT OF FUEL"}[ended]
+            _banner(pygame, screen, big, text, keep=True)
+            _wait_for_key(pygame, events, seconds=4.0)
+    finally:
+        if started:
+            write_laps_csv(out, seed, rows)
+        pygame.display.quit()
+    summary.update(laps_completed=len(rows), lap_times_s=[round(r["lap_time_s"], 4) for r in rows],
+                   finished=summary["ended"] == "flag")
+    return summary
+
+
+def _draw(pygame, screen, font, frame, tele, laps: int) -> None:
+    """The env frame scaled to the window (nearest neighbour), and the text HUD in a box at the top left."""
+    side = screen.get_width()
+    surface = pygame.surfarray.make_surface(frame.swapaxes(0, 1))  # surfarray is (width, height, 3)
+    screen.blit(pygame.transform.scale(surface, (side, side)), (0, 0))
+    lap_now = min(int(tele["lap"]) + 1, laps)
+    running = max(float(tele["race_time"]) - float(tele["line_time"]), 0.0)
+    last = _clock(tele["lap_time"]) if tele["lap"] > 0 else "-"
+    lines = [
+        f"lap {lap_now}/{laps}   {_clock(running)}",
+        f"last {last}   race {_clock(tele['race_time'])}",
+        f"fuel {100 * tele['fuel']:.1f}%   tire {100 * tele['tire']:.1f}%",
+        f"{3.6 * tele['speed']:.0f} km/h   stops {int(tele['pit_stops'])}",
+    ]
+    rendered = [font.render(t, True, (255, 255, 255)) for t in lines]
+    if tele["box_pending"]:
+        rendered.append(font.render("BOX", True, (255, 200, 0)))
+    pad = max(3, side // 150)
+    width = max(r.get_width() for r in rendered) + 2 * pad
+    height = sum(r.get_height() for r in rendered) + 2 * pad
+    box = pygame.Surface((width, height))
+    box.set_alpha(170)
+    box.fill((0, 0, 0))
+    screen.blit(box, (pad, pad))
+    y = 2 * pad
+    for r in rendered:
+        screen.blit(r, (2 * pad, y))
+        y += r.get_height()
+
+
+def _banner(pygame, screen, font, text: str, keep: bool = False) -> None:
+    if not keep:
+        screen.fill((20, 20, 20))
+    label = font.render(text, True, (255, 255, 255))
+    rect = label.get_rect(center=screen.get_rect().center)
+    back = pygame.Surface((rect.width + 20, rect.height + 12))
+    back.set_alpha(190)
+    back.fill((0, 0, 0))
+    screen.blit(back, (rect.x - 10, rect.y - 6))
+    screen.blit(label, rect)
+    pygame.display.flip()
+
+
+def _wait_for_key(pygame, events, seconds: float) -> None:
+    """After the race: hold the last picture until a key, a close or `seconds`."""
+    clock, waited = pygame.time.Clock(), 0.0
+    while waited < seconds:
+        if any(ev.type in (pygame.QUIT, pygame.KEYDOWN) for ev in events()):
+            return
+        waited += clock.tick(30) / 1000.0
+
+
+def _clock(seconds: float) -> str:
+    seconds = max(float(seconds), 0.0)
+    return f"{int(seconds // 60)}:{seconds % 60:05.2f}"
