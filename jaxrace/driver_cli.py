@@ -331,9 +331,16 @@ def race_report_markdown(report: dict) -> str:
         f"{fmt(d['decisions_per_s'], ',.0f')} decisions/s, compile {d['compile_s']:.1f} s, "
         f"train {d['train_s']:.0f} s",
         f"- held-out track seeds {seeds}, greedy policy:",
-        race_line(f"driver.npz (= {chosen}, chosen on validation tracks)", d.get("race")),
-        race_line("candidate: after imitation (DAgger) only", d.get("race_driver_imitation")),
-        race_line("candidate: imitation, then PPO", d.get("race_driver_ppo")),
+    ]
+    if d.get("selection"):
+        lines += [
+            race_line(f"driver.npz (= {chosen}, chosen on validation tracks)", d.get("race")),
+            race_line("candidate: after imitation (DAgger) only", d.get("race_driver_imitation")),
+            race_line("candidate: imitation, then PPO", d.get("race_driver_ppo")),
+        ]
+    else:
+        lines.append(race_line("driver.npz", d.get("race")))
+    lines += [
         "",
         "## Strategist (PPO MLP), 10-lap race on the lap table " + report["lap_table"],
         f"- T_total learned {t['learned']:.2f} s | DP optimum {t['dp_optimal']:.2f} s | best threshold "

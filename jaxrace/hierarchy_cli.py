@@ -40,7 +40,8 @@ def _check_out(args) -> Path | None:
         gif = Path(args.gif)
         if gif.suffix.lower() != ".gif":
             raise UsageError(f"--gif must be a .gif file, got {args.gif!r}")
-        if not gif.parent.exists():
+        into_out = out is not None and gif.parent.resolve() == out.resolve()  # --out is made before the GIF
+        if not gif.parent.exists() and not into_out:
             raise UsageError(f"--gif: folder {str(gif.parent)!r} does not exist")
         if gif.exists() and not args.force:
             raise UsageError(f"{gif} exists (pass --force to replace it)")
@@ -80,13 +81,18 @@ def _table_file(path: Path, mode: str):
     table, source = load_table(str(path))
     saved = json.loads(path.read_text())
     saved_mode = saved.get("resource_mode", "physical")
-    if saved_mode != mode:
-        raise UsageError(f"{path} was measured in {saved_mode!r} resource mode, the race runs in {mode!r}")
+    if saved_mode != "physical":
+        raise UsageError(f"{path} was measured in {saved_mode!r} resource mode; the baselines plan on a "
+                         f"physical-mode table")
     return table, source, saved.get("lap_length_m")
 
 
 def resolve_tables(args, pit: Path, mode: str):
-    """(driver table, its source, its mean lap length in m, expert table, its source)."""
+    """(driver table, its source, its mean lap length in m, expert table, its source).
+
+    The baselines always plan on physical-mode tables. In paper mode no lap table is meaningful: lap time does not
+    depend on the levels and an empty tank has no effect, so the optimum there is never to stop; the baselines are
+    then the physical plans raced under the paper's rates, and the report says so."""
     from jaxrace import strategy
 
     if args.table is not None:
@@ -98,16 +104,12 @@ def resolve_tables(args, pit: Path, mode: str):
         driver_table, driver_source, length = _table_file(pit.parent / "lap_table.json", mode)
     else:
         driver_table = driver_source = length = None
-    if mode == "physical":
-        expert_table, expert_source = strategy.default_lap_table(), f"packaged {strategy.DEFAULT_TABLE}"
-        expert_length = strategy.packaged_lap_length()
-    else:  # the packaged table is physical: measure the expert's in paper mode (a few seconds)
-        from jaxrace.calibrate_cli import DEFAULT_FUEL, DEFAULT_TIRE, measure_table, parse_levels
-
-        print("measuring the expert's lap table in paper mode ...", file=sys.stderr)
-        report = measure_table(parse_levels(DEFAULT_FUEL, "fuel"), parse_levels(DEFAULT_TIRE, "tire"), mode=mode)
-        expert_table = strategy.lap_table_from_dict(report["table"])
-        expert_source, expert_length = "expert, measured now in paper mode", report["lap_length_m"]
+    expert_table, expert_source = strategy.default_lap_table(), f"packaged {strategy.DEFAULT_TABLE}"
+    expert_length = strategy.packaged_lap_length()
+    if mode == "paper":
+        driver_source = f"{driver_source} (physical; raced under the paper's constant rates)" if driver_source \
+            else None
+        expert_source += " (physical; raced under the paper's constant rates)"
     if driver_table is None:
         driver_table, driver_source = expert_table, f"{expert_source} (no lap table beside --pit)"
         length = expert_length
@@ -230,7 +232,8 @@ def write_outputs(out: Path, report: dict, text: str) -> None:
     from jaxrace.export import atomic_write_text
 
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "race.json", json.dumps(report, indent=1, default=float) + "\n")
+    # compact: the traces are long lists of numbers
+    atomic_write_text(out / "race.json", json.dumps(report, separators=(",", ":"), default=float) + "\n")
     atomic_write_text(out / "race.md", "# jaxrace race report\n\n```\n" + text + "\n```\n")
     try:
         from jaxrace import viz

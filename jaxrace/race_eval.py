@@ -210,7 +210,7 @@ def summarise(entries: list[Entry], logs: dict, seeds, laps: int, *, with_trace:
         races = []
         for t, seed in enumerate(seeds):
             record = {"seed": int(seed), **race_record(log, t, e, laps)}
-            if with_trace and not entry.sweep:  # the plots draw the main entries only
+            if with_trace and not entry.sweep and t == 0:  # the plots draw the main entries on the first track
                 record["trace"] = trace_record(log, t, e)
             races.append(record)
         totals = [r["t_total_s"] for r in races]

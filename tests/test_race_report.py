@@ -118,3 +118,12 @@ def test_bad_exports_and_human_file(exports, tmp_path, capsys):
     laps.write_text("seed,lap,lap_time_s,fuel,tire,pitted,race_time_s\n7,1,41.5,0.85,0.9,0,41.5\n")
     assert cli.main(_race(exports, "--seed", str(SEED), "--human", str(laps))) == 2  # driven on track 7
     assert "--seed 7" in capsys.readouterr().err
+
+
+def test_paper_mode_runs_the_same_report(exports, capsys):
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--thresholds", "0.3", "--mode", "paper",
+                          "--json")) == 0
+    report = _json(capsys)
+    assert report["mode"] == "paper" and "paper's constant rates" in report["expert_table"]
+    expert = next(e for e in report["entries"] if e["name"].startswith("expert"))
+    assert expert["races"][0]["outcome"] == "finished"
