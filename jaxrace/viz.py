@@ -222,10 +222,15 @@ def render_command(args) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ race reports
-_STYLE = {"learned driver + learned strategist": ("tab:red", "o"), "learned driver + DP-optimal plan": ("black", "s"),
-          "learned driver + DP plan for the track": ("tab:purple", "v"),
-          "learned driver + best threshold": ("tab:blue", "^"), "learned driver + never pit": ("tab:gray", "x"),
-          "expert driver + best threshold": ("tab:green", "D")}
+_STYLE = {  # colour, marker, line style: entries that drive the same race overlap, the styles keep each visible
+    "learned driver + learned strategist": ("tab:red", "o", "-"),
+    "learned driver + DP-optimal plan": ("black", "s", "--"),
+    "learned driver + DP plan for the track": ("tab:purple", "v", ":"),
+    "learned driver + best threshold": ("tab:blue", "^", "-."),
+    "learned driver + never pit": ("tab:gray", "x", "-"),
+    "expert driver + best threshold": ("tab:green", "D", "-"),
+}
+_WIDTH = {"learned driver + learned strategist": 3.0}
 
 
 def _main_entries(report: dict) -> list:
@@ -249,11 +254,12 @@ def write_race_lap_times(path, report: dict, track_index: int = 0) -> None:
     seed = report["seeds"][track_index]
     for row in _main_entries(report):
         race = row["races"][track_index]
-        colour, marker = _STYLE.get(row["name"], (None, "o"))
+        colour, marker, style = _STYLE.get(row["name"], (None, "o", "-"))
         laps = [r["lap"] for r in race["laps"]]
         times = [r["lap_time_s"] for r in race["laps"]]
         total = "DNF" if race["t_total_s"] is None else f"T_total {race['t_total_s']:.1f} s"
-        line, = ax.plot(laps, times, marker=marker, color=colour, mfc="none", lw=1.2,
+        line, = ax.plot(laps, times, marker=marker, color=colour, mfc="none", ls=style,
+                        lw=_WIDTH.get(row["name"], 1.3),
                         label=f"{row['name']} ({total}, {race['stops']} stops)")
         pits = [(r["lap"], r["lap_time_s"]) for r in race["laps"] if r["pit"]]
         if pits:
@@ -279,7 +285,8 @@ def write_race_resources(path, report: dict, track_index: int = 0) -> None:
         trace = race.get("trace")
         if not trace or not trace["race_time"]:
             continue
-        colour, _ = _STYLE.get(row["name"], (None, "o"))
+        colour, _, style = _STYLE.get(row["name"], (None, "o", "-"))
+        width = _WIDTH.get(row["name"], 1.3)
         t = np.asarray(trace["race_time"])
         served = np.flatnonzero(np.asarray(trace["pit_served"], bool))
         for ax, key in zip(axes, ("fuel", "tire")):
@@ -291,11 +298,11 @@ def write_race_resources(path, report: dict, track_index: int = 0) -> None:
                 if k > 0:
                     tt = np.insert(tt, k, [t[k - 1], np.nan, t[k]])
                     yy = np.insert(yy, k, [level[k - 1], np.nan, level[k - 1]])
-            line, = ax.plot(tt, yy, color=colour, lw=1.3, label=row["name"])
+            line, = ax.plot(tt, yy, color=colour, lw=width, ls=style, label=row["name"])
             for k in served:
                 ax.axvline(t[k], color=line.get_color(), ls=":", lw=1)
                 if k > 0:
-                    ax.plot([t[k], t[k]], [level[k - 1], level[k]], color=line.get_color(), lw=1.3)
+                    ax.plot([t[k], t[k]], [level[k - 1], level[k]], color=line.get_color(), lw=width, ls=style)
     axes[0].set_ylabel("fuel (% of a tank)")
     axes[1].set_ylabel("tire (% of a new set)")
     axes[1].set_xlabel("race time (s, simulated)")
