@@ -117,6 +117,8 @@ def _add_train(sub) -> None:
                      help="probability that a decision on the approach to the pit entry asks for a stop "
                      "(teaches the pit lane; ~0.02 boxes ~40%% of laps)")
     drv.add_argument("--init-from", default=None, help="start the driver from this export (fine-tuning)")
+    drv.add_argument("--resume", action="store_true",
+                     help="continue the run in --out from its resume.npz (same flags), e.g. after Ctrl-C or a crash")
     drv.add_argument("--devices", type=positive_int, default=1,
                      help="CPU host devices to shard the env batch over (1 measured faster, bench_train.py)")
     drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
@@ -223,13 +225,18 @@ def main(argv=None) -> int:
     if not getattr(args, "run", None):
         parser.print_help()
         return 0
+    from jaxrace.export import ExportError
+
     try:
         result = _resolve(args.run)(args)
-    except UsageError as err:
+    except (UsageError, ExportError) as err:  # bad input, or an export that does not load: one line
         print(f"jaxrace {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"jaxrace {args.command}: interrupted", file=sys.stderr)
+        hint = ""
+        if args.command == "train" and getattr(args, "layer", None) in ("driver", "all"):
+            hint = " (every finished chunk is saved in --out/resume.npz: rerun with --resume to continue)"
+        print(f"jaxrace {args.command}: interrupted{hint}", file=sys.stderr)
         return 130
     if getattr(args, "json", False) and result is not None:
         emit_json(result)

@@ -1,7 +1,10 @@
 """`jaxrace train driver`: the host loop around the driver's compiled chunks.
 
 Per chunk: one call of a compiled program (K updates), then a progress-bar update, one line appended to
-`metrics.jsonl`, and a checkpoint (`checkpoint.npz` + `.json`, the actor and critic, replaced each chunk).
+`metrics.jsonl`, a checkpoint (`checkpoint.npz` + `.json`, the actor and critic, replaced each chunk) and the
+whole training state (`resume.npz`: params, optimiser, envs, LSTM carries, keys, the loop's position; one atomic
+file). `--resume` continues from it after a crash, `kill -9` or Ctrl-C, losing at most the chunk that was
+running, and ends with the same parameters as a run that was never stopped.
 At the end: `driver.npz` + `driver.json` (the actor: all a race needs), `curve.png`, and a race report on
 held-out tracks. The env batch is sharded over the CPU host devices so both cores work.
 """
@@ -40,7 +43,8 @@ def run_train_driver(args) -> dict:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a directory")
-    if not args.force and (out / "driver.npz").exists():
+    resume = getattr(args, "resume", False)
+    if not args.force and not resume and (out / "driver.npz").exists():
         raise UsageError(f"{out / 'driver.npz'} already exists (pass --force to replace it)")
     config = driver_preset(args.preset)
     overrides = {k: v for k, v in (("num_updates", args.updates), ("imitation_updates", args.imitation_updates),
@@ -57,7 +61,8 @@ def run_train_driver(args) -> dict:
         raise UsageError(str(err)) from None
     out.mkdir(parents=True, exist_ok=True)
     return train_driver(config, out, seed=args.seed, devices=args.devices, eval_seeds=args.eval_seeds,
-                        quiet=args.json, validation_seeds=args.validation_seeds, init_from=init_from)
+                        quiet=args.json, validation_seeds=args.validation_seeds, init_from=init_from,
+                        resume=resume)
 
 
 def _host_devices(wanted: int):
@@ -66,15 +71,23 @@ def _host_devices(wanted: int):
     return jax.devices("cpu")[: max(1, wanted)]
 
 
+KILL_AFTER_CHUNKS = "JAXRACE_KILL_AFTER_CHUNKS"  # tests: SIGKILL this process after that many chunks
+
+
 def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=range(1000, 1020),
-                 quiet: bool = False, validation_seeds=VALIDATION_SEEDS, init_from: Path | None = None) -> dict:
+                 quiet: bool = False, validation_seeds=VALIDATION_SEEDS, init_from: Path | None = None,
+                 resume: bool = False) -> dict:
     """The host loop around the compiled chunks (see module docstring). init_from: a driver export of the
-    same architecture to start the actor from (fine-tuning); the critic starts fresh."""
+    same architecture to start the actor from (fine-tuning); the critic starts fresh. resume: continue from
+    OUT/resume.npz (same config and seed)."""
+    import os
+    import signal
+
     import jax
     import numpy as np
     from tqdm import tqdm
 
-    from jaxrace import export, train, viz
+    from jaxrace import checkpoint, export, train, viz
 
     start = time.perf_counter()
     trainer = train.make_trainer(config)
@@ -89,23 +102,46 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=
     runner = train.shard_runner(runner, mesh_devices)
     phases = [("imitation", config.imitation_updates, True), ("ppo", config.num_updates, False)]
     metrics_path = out / "metrics.jsonl"
-    metrics_path.write_text("")
+    state_path = out / "resume.npz"
+    identity = {"config": export.config_to_dict(config), "seed": seed, "devices": len(mesh_devices),
+                "init_from": None if init_from is None else str(init_from)}
+    at = {"phase": 0, "chunk": 0, "done_updates": 0, "compile_s": 0.0, "chunk_s": 0.0, "rows": 0}
     history = []
+    if resume:
+        saved = _saved_position(checkpoint, state_path)
+        if saved["identity"] != json.loads(json.dumps(identity)):
+            raise UsageError(f"--resume: {state_path} was written by another run (config, seed, devices or "
+                             f"--init-from differ); start afresh without --resume")
+        at = saved["at"]
+        rows = metrics_path.read_text().splitlines() if metrics_path.is_file() else []
+        history = [json.loads(line) for line in rows[: at["rows"]]]  # rows after the saved chunk are dropped
+        if len(history) != at["rows"]:
+            raise UsageError(f"--resume: {metrics_path} has fewer rows than {state_path} expects")
+    metrics_path.write_text("".join(json.dumps(row) + "\n" for row in history))
     decisions_per_update = config.num_envs * config.num_steps
-    compile_s = chunk_s = 0.0
+    compile_s, chunk_s, done_updates = at["compile_s"], at["chunk_s"], at["done_updates"]
     total = sum(n for _, n, _ in phases)
-    bar = tqdm(total=total, desc="train driver", unit="update", file=sys.stderr, disable=quiet)
-    done_updates = 0
-    for phase, n_updates, imitation in phases:
-        if n_updates == 0:
+    bar = tqdm(total=total, initial=done_updates, desc="train driver", unit="update", file=sys.stderr,
+               disable=quiet)
+    kill_after = int(os.environ.get(KILL_AFTER_CHUNKS, "0"))
+    chunks_run = 0
+    for phase_index, (phase, n_updates, imitation) in enumerate(phases):
+        if n_updates == 0 or phase_index < at["phase"]:
             continue
         runner = train.shard_runner(trainer.with_optimizer(runner, imitation=imitation), mesh_devices)
         chunk = trainer.make_chunk(imitation=imitation)
+        first_chunk = 0
+        if resume and phase_index == at["phase"]:
+            # the saved state came out of this phase's chunk: its output's shapes are the template
+            template = jax.eval_shape(lambda r, chunk=chunk: chunk(r, env_params, profiles, 0)[0], runner)
+            runner, _ = checkpoint.load_state(state_path, template)
+            runner = train.shard_runner(jax.tree_util.tree_map(jax.numpy.asarray, runner), mesh_devices)
+            first_chunk = at["chunk"]
         t0 = time.perf_counter()
         compiled = chunk.lower(runner, env_params, profiles, 0).compile()
         compile_s += time.perf_counter() - t0
         n_chunks = -(-n_updates // config.updates_per_chunk)
-        for index in range(n_chunks):
+        for index in range(first_chunk, n_chunks):
             t0 = time.perf_counter()
             runner, metrics = compiled(runner, env_params, profiles, index)
             # XLA may hand some leaves back laid out differently (e.g. empty arrays): re-place them so the
@@ -124,6 +160,12 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=
             with metrics_path.open("a") as handle:
                 handle.write(json.dumps(row) + "\n")
             _checkpoint(export, out, runner, config, seed, row)
+            at = {"phase": phase_index, "chunk": index + 1, "done_updates": done_updates, "compile_s": compile_s,
+                  "chunk_s": chunk_s, "rows": len(history)}
+            checkpoint.save_state(state_path, runner, {"identity": identity, "at": at})
+            chunks_run += 1
+            if kill_after and chunks_run >= kill_after:
+                os.kill(os.getpid(), signal.SIGKILL)
             bar.update(config.updates_per_chunk)
             bar.set_postfix(phase=phase, sps=f"{row['decisions_per_s']:.0f}", ret=f"{row['episode_return']:.1f}",
                             laps=f"{row['laps']:.0f}", lap_s=f"{row['lap_time']:.1f}", crash=f"{row['crash_rate']:.2f}")
@@ -193,6 +235,20 @@ def _select_driver(out: Path, final_stem: Path, quiet: bool, seeds=VALIDATION_SE
         print(f"validation tracks {list(seeds)} (10 laps, one stop): {scores}; driver.npz = {best}", file=sys.stderr)
     return {"validation_seeds": list(seeds), "laps": race_eval.VALIDATION_LAPS, "plan": races["driver_ppo"]["plan"],
             "scores": scores, "chosen": best}
+
+
+def _saved_position(checkpoint, state_path: Path) -> dict:
+    """The host-loop position stored in resume.npz (read without knowing the runner's structure)."""
+    import numpy as np
+
+    if not state_path.is_file():
+        raise UsageError(f"--resume: no {state_path} (nothing to resume; start without --resume)")
+    try:
+        with np.load(state_path, allow_pickle=False) as archive:
+            header = json.loads(archive["header"].tobytes().decode())
+    except (ValueError, OSError, KeyError) as err:
+        raise UsageError(f"--resume: {state_path} is unreadable ({err})") from None
+    return header["position"]
 
 
 def _start_from(export, runner, stem: Path, config):

@@ -1,6 +1,8 @@
 """Trained parameters on disk: `NAME.npz` (one array per flattened param path) + `NAME.json` (metadata).
 
-The metadata records the config, every array's shape and dtype, the seed, and the jax/flax versions.
+The metadata records the config, every array's shape and dtype, the seed, the jax/flax versions and the git
+commit of the code. The npz bytes depend on the arrays alone (fixed member order and timestamps), so the same
+seed and config give a byte-identical file.
 Loading is strict: a missing or extra array, a wrong shape or dtype, or a file that is not an npz archive
 raises `ExportError` with a message that names the problem. Writes are atomic (temp file + rename in the
 same directory) and never replace an existing file unless `force=True`.
@@ -63,6 +65,33 @@ def versions() -> dict[str, str]:
     import jax
 
     return {"jax": jax.__version__, "flax": flax.__version__, "numpy": np.__version__}
+
+
+def git_commit() -> str | None:
+    """The commit of the checkout this code runs from (with '+dirty' if it has changes), or None."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty else "") if commit else None
+
+
+def write_npz(handle, flat: Mapping[str, np.ndarray]) -> None:
+    """An uncompressed npz whose bytes depend only on the arrays: sorted members, a fixed timestamp."""
+    with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_STORED) as archive:
+        for name in sorted(flat):
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            with archive.open(info, "w") as member:
+                array = np.asarray(flat[name])  # (not ascontiguousarray: it turns a 0-d array into 1-d)
+                np.lib.format.write_array(member, np.array(array, order="C", copy=not array.flags.c_contiguous),
+                                          allow_pickle=False)
 
 
 def config_to_dict(config: Any) -> Any:
@@ -129,8 +158,9 @@ def save_params(
         raise ExportError("no parameters to save")
     meta = dict(metadata or {})
     meta.update({"format": FORMAT, "arrays": _spec(flat), "versions": versions()})
+    meta.setdefault("git_commit", git_commit())
     text = json.dumps(meta, indent=2, sort_keys=True, default=float) + "\n"
-    _atomic_write(npz_path, lambda handle: np.savez(handle, **flat))
+    _atomic_write(npz_path, lambda handle: write_npz(handle, flat))
     _atomic_write(json_path, lambda handle: handle.write(text.encode()))
     return npz_path, json_path
 

@@ -122,3 +122,31 @@ def test_summary_counts_laps_and_flying_lap_means():
     assert s["mean_lap_time_s"] == pytest.approx((30 + 32 + 41) / 3)  # flying laps, or the only lap
     assert s["lap_time_ratio"] == pytest.approx((31 / 25 + 41 / 20) / 2)
     assert s["crashes"] == 1 and s["races_finished"] == 1
+
+
+def test_kill_9_then_resume_ends_with_the_same_bytes(tiny_run, tmp_path, capsys):
+    """A run SIGKILLed after 3 of its 4 chunks, then resumed, ends with byte-identical exports to the
+    uninterrupted run (so the same seed and config also give the same bytes in another process)."""
+    import os
+    import subprocess
+    import sys
+
+    from jaxrace.driver_cli import KILL_AFTER_CHUNKS
+
+    args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "2000", "--json",
+            "--out", str(tmp_path / "killed")]
+    out = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-m", "jaxrace", *args], env={**os.environ, KILL_AFTER_CHUNKS: "3"},
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == -9, proc.stderr[-2000:]
+    assert (out / "resume.npz").is_file() and not (out / "driver_ppo.npz").exists()
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 3
+    capsys.readouterr()
+    assert cli.main(args + ["--resume", "--seed", "1"]) == 2  # another run's state is refused
+    assert "another run" in capsys.readouterr().err
+    assert cli.main(args + ["--resume"]) == 0
+    for name in ("driver_ppo.npz", "driver_imitation.npz", "driver.npz"):
+        assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["update"] for r in rows] == [2, 4, 6, 8]
+    assert cli.main(["train", "driver", "--preset", "tiny", "--out", str(tmp_path / "none"), "--resume"]) == 2
