@@ -33,8 +33,9 @@ def run_calibrate(args) -> dict:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise UsageError(f"{out} already exists (pass --force to replace it)")
-    if out.parent.exists() and not out.parent.is_dir():
-        raise UsageError(f"{out.parent} is not a directory")
+    from jaxrace.cli import check_out_dir
+
+    check_out_dir(out.parent)
 
     report = measure_table(fuel_grid, tire_grid, tracks=args.tracks, seed=args.seed, mode=args.mode,
                            driver=getattr(args, "driver", None))

@@ -21,6 +21,24 @@ def emit_json(obj) -> None:
     print(json.dumps(obj, sort_keys=True, default=float), flush=True)
 
 
+def check_out_dir(path, flag: str = "--out") -> None:
+    """Refuse (UsageError) an output folder that cannot be made or written, before anything compiles: the
+    path or one of its parents is a file, or the nearest existing parent is not writable."""
+    import os
+    from pathlib import Path
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{flag} {path} exists and is not a folder")
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: no permission to write in {parent}")
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -171,6 +189,31 @@ def _add_play(sub) -> None:
     p.set_defaults(run="jaxrace.play:run_play")
 
 
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="train many seeds of one layer at once (vmapped, seed axis sharded over "
+                       "CPU host devices); per-seed exports and an aggregate")
+    p.add_argument("--layer", choices=["pit", "driver"], required=True, help="which layer to sweep")
+    p.add_argument("--seeds", type=positive_int, default=8, help="seeds trained together")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="base key: seed k uses split(PRNGKey(seed))[k]")
+    p.add_argument("--devices", type=positive_int, default=2,
+                   help="CPU host devices to shard the seed axis over (the most that divide --seeds)")
+    p.add_argument("--preset", default=None, help="pit: fast | paper (default fast); driver: tiny | small | default "
+                   "(default tiny)")
+    p.add_argument("--updates", type=positive_int, default=None, help="override the preset's PPO updates")
+    p.add_argument("--imitation-updates", type=non_negative_int, default=None, help="driver: imitation updates")
+    p.add_argument("--table", default="expert", help="pit: lap table (expert | synthetic | FILE)")
+    p.add_argument("--out", default="runs/sweep", help="folder for seed_<k>.npz, sweep.json, sweep.png")
+    hosts = p.add_argument_group("several processes / hosts (jax.distributed)")
+    hosts.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 (or JAXRACE_COORDINATOR)")
+    hosts.add_argument("--num-processes", type=positive_int, default=None,
+                       help="processes in the run (or JAXRACE_NUM_PROCESSES)")
+    hosts.add_argument("--process-id", type=non_negative_int, default=None,
+                       help="this process's index (or JAXRACE_PROCESS_ID)")
+    p.add_argument("--force", action="store_true", help="replace an existing sweep in --out")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(run="jaxrace.sweep:run_sweep")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxrace",
@@ -183,6 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_play(sub)
     _add_race(sub)
     _add_render(sub)
+    _add_sweep(sub)
     _add_train(sub)
     return parser
 
@@ -215,7 +259,7 @@ def main(argv=None) -> int:
     _enable_compile_cache()
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "layer", None) in ("driver", "all"):
+    if args.command == "sweep" or getattr(args, "layer", None) in ("driver", "all"):
         _request_host_devices(args.devices)
     if args.version:
         from jaxrace import __version__

@@ -27,15 +27,13 @@ def parse_thresholds(text: str) -> tuple:
 
 
 def _check_out(args) -> Path | None:
+    from jaxrace.cli import check_out_dir
+
     out = Path(args.out) if args.out else None
     if out is not None:
-        if out.exists() and not out.is_dir():
-            raise UsageError(f"--out {out} exists and is not a folder")
+        check_out_dir(out)
         if (out / "race.json").exists() and not args.force:
             raise UsageError(f"{out / 'race.json'} exists (pass --force to replace it)")
-        parent = out if out.exists() else out.parent
-        if not parent.exists():
-            raise UsageError(f"--out: folder {str(parent)!r} does not exist")
     if args.gif is not None:
         gif = Path(args.gif)
         if gif.suffix.lower() != ".gif":

@@ -13,7 +13,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from jaxrace.cli import UsageError
+from jaxrace.cli import UsageError, check_out_dir
 
 LAYERS = ("driver", "pit", "all")
 PIT_PRESETS = ("fast", "paper")
@@ -34,6 +34,7 @@ def run_train(args) -> dict:
 
         if args.out is None:
             args.out = "runs/driver" if args.layer == "driver" else "runs/default"
+        check_out_dir(args.out)
         args.preset = args.preset or "default"
         args.eval_seeds = _eval_seeds(args.eval_seeds)
         args.validation_seeds = _eval_seeds(args.validation_seeds) or [2000]
@@ -48,6 +49,7 @@ def run_train(args) -> dict:
     from jaxrace import export
 
     out_dir = Path(args.out or "runs")
+    check_out_dir(out_dir)
     npz_path, json_path = export.paths_for(out_dir / args.layer)
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out {out_dir} exists and is not a directory")

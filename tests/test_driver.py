@@ -150,3 +150,26 @@ def test_kill_9_then_resume_ends_with_the_same_bytes(tiny_run, tmp_path, capsys)
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in rows] == [2, 4, 6, 8]
     assert cli.main(["train", "driver", "--preset", "tiny", "--out", str(tmp_path / "none"), "--resume"]) == 2
+
+
+def test_env_batch_sharded_over_two_devices_matches_one(tiny_run, tmp_path):
+    """The driver's env batch split over 2 forced CPU host devices (gradients all-reduced by XLA) trains to the
+    same parameters as 1 device: bit for bit on this config (the test allows float tolerance)."""
+    import os
+    import subprocess
+    import sys
+
+    from jaxrace import export
+
+    out = tmp_path / "two"
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run([sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny", "--devices", "2",
+                           "--eval-seeds", "", "--validation-seeds", "2000", "--json", "--out", str(out)],
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((out / "train.json").read_text())["devices"] == 2
+    one, _ = export.load_params(tiny_run / "driver_ppo")
+    two, _ = export.load_params(out / "driver_ppo")
+    flat_one, flat_two = export.flatten_params(one), export.flatten_params(two)
+    for name in flat_one:
+        np.testing.assert_allclose(flat_two[name], flat_one[name], rtol=1e-4, atol=1e-5, err_msg=name)
