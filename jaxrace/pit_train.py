@@ -178,6 +178,24 @@ def make_train_parts(config: PitTrainConfig):
     return init, run
 
 
+def shard_runner(runner: Runner, devices) -> Runner:
+    """The env batch of one strategist split over `devices` (1-D mesh "env"), everything else replicated:
+    inside the jitted update XLA partitions rollouts and minibatch gradients and all-reduces the latter."""
+    if len(devices) == 1:
+        return runner
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(devices, ("env",))
+    batch, replicated = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+    return runner.replace(
+        train_state=jax.device_put(runner.train_state, replicated),
+        env_state=jax.device_put(runner.env_state, batch),
+        obs=jax.device_put(runner.obs, batch),
+        key=jax.device_put(runner.key, replicated),
+        table=jax.device_put(runner.table, replicated),
+    )
+
+
 def make_train(config: PitTrainConfig):
     """Pure `train(key, table=None) -> (Runner, metrics)`; jit and vmap it over seeds as you like."""
     init, run = make_train_parts(config)

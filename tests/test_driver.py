@@ -173,3 +173,30 @@ def test_env_batch_sharded_over_two_devices_matches_one(tiny_run, tmp_path):
     flat_one, flat_two = export.flatten_params(one), export.flatten_params(two)
     for name in flat_one:
         np.testing.assert_allclose(flat_two[name], flat_one[name], rtol=1e-4, atol=1e-5, err_msg=name)
+
+
+def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
+    """SIGINT mid-training: exit code 130, a one-line hint (no traceback), and a resume.npz to continue from."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny",
+                             "--imitation-updates", "2000", "--eval-seeds", "", "--validation-seeds", "2000",
+                             "--json", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not (out / "resume.npz").is_file() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert proc.poll() is None, "finished before it could be interrupted"
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted" in err and "--resume" in err and "Traceback" not in err
+    from jaxrace import checkpoint
+
+    with np.load(out / "resume.npz") as archive:
+        assert "header" in archive.files and len(archive.files) > 10
+    assert checkpoint.FORMAT == "jaxrace-state/1"
