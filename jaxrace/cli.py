@@ -202,6 +202,8 @@ def _add_sweep(sub) -> None:
     p.add_argument("--updates", type=positive_int, default=None, help="override the preset's PPO updates")
     p.add_argument("--imitation-updates", type=non_negative_int, default=None, help="driver: imitation updates")
     p.add_argument("--table", default="expert", help="pit: lap table (expert | synthetic | FILE)")
+    p.add_argument("--lr", default=None,
+                   help="pit: learning rates to sweep beside the seeds, e.g. 3e-3,6e-3 (vmapped together)")
     p.add_argument("--out", default="runs/sweep", help="folder for seed_<k>.npz, sweep.json, sweep.png")
     hosts = p.add_argument_group("several processes / hosts (jax.distributed)")
     hosts.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 (or JAXRACE_COORDINATOR)")

@@ -98,22 +98,27 @@ def greedy_policy(network: PitMLP, params: Any):
     return lambda obs: jnp.argmax(network.apply(params, obs)[0], axis=-1)
 
 
-def make_train_parts(config: PitTrainConfig):
+def make_train_parts(config: PitTrainConfig, lr_axis: bool = False):
     """(init(key, table) -> Runner, run(runner, n_updates) -> (Runner, metrics per update)).
 
-    `run` is pure; jit it with n_updates static. Metrics (each (n_updates,)): PPO losses, the mean reward per
-    decision of the rollout, the mean T_total of races that finished during the rollout, and the greedy policy's
-    T_total on the evaluation race (lap 0, full).
+    `run` is pure; jit it with n_updates static. lr_axis: `init(key, table, lr_scale)` sets a per-run
+    learning-rate factor (a number in the optimiser state), so learning rates can be vmapped like seeds.
+    Metrics (each (n_updates,)): PPO losses, the mean reward per decision of the rollout, the mean T_total of
+    races that finished during the rollout, and the greedy policy's T_total on the evaluation race (lap 0, full).
     """
     network = PitMLP(hidden=config.hidden)
     env_config = config.env
-    optimizer = ppo.make_optimizer(config.ppo, config.num_updates)
+    optimizer = ppo.make_optimizer(config.ppo, config.num_updates, scalable=lr_axis)
 
-    def init(key: jax.Array, table: strategy.LapTable | None = None) -> Runner:
+    def init(key: jax.Array, table: strategy.LapTable | None = None, lr_scale=None) -> Runner:
         table = strategy.default_lap_table() if table is None else table
         k_net, k_env, k_run = jax.random.split(key, 3)
         params = network.init(k_net, jnp.zeros((env_config.obs_dim,), jnp.float32))
         train_state = TrainState.create(apply_fn=network.apply, params=params, tx=optimizer)
+        if lr_scale is not None:  # this run's learning rate = lr_scale x config.ppo.learning_rate
+            if not lr_axis:
+                raise ValueError("lr_scale needs make_train_parts(config, lr_axis=True)")
+            train_state = train_state.replace(opt_state=ppo.set_lr_scale(train_state.opt_state, lr_scale))
         obs, env_state = jax.vmap(strategy.reset, in_axes=(0, None, None))(
             jax.random.split(k_env, config.num_envs), table, env_config
         )

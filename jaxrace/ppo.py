@@ -136,9 +136,12 @@ def ppo_loss(
 
 
 # ------------------------------------------------------------------------------------------------ update
-def make_optimizer(config: PPOConfig, num_updates: int | None = None) -> optax.GradientTransformation:
+def make_optimizer(config: PPOConfig, num_updates: int | None = None,
+                   scalable: bool = False) -> optax.GradientTransformation:
     """Global-norm clipping then Adam; with `anneal_lr`, the rate decays linearly to 0 over the
-    num_updates * epochs * minibatches gradient steps of the run."""
+    num_updates * epochs * minibatches gradient steps of the run. `scalable`: a last step multiplies the
+    update by a factor kept in the optimiser state (1 at init; `set_lr_scale`), so runs with different
+    learning rates share one program and can be vmapped together."""
     learning_rate: float | optax.Schedule = config.learning_rate
     if config.anneal_lr:
         if num_updates is None:
@@ -146,12 +149,23 @@ def make_optimizer(config: PPOConfig, num_updates: int | None = None) -> optax.G
         steps = num_updates * config.num_epochs * config.num_minibatches
         learning_rate = optax.linear_schedule(config.learning_rate, 0.0, steps)
     # flatten: one concatenated vector instead of one small op per parameter leaf (faster to compile)
-    return optax.flatten(
-        optax.chain(
-            optax.clip_by_global_norm(config.max_grad_norm),
-            optax.adam(learning_rate, eps=config.adam_eps),
-        )
-    )
+    steps = [optax.clip_by_global_norm(config.max_grad_norm), optax.adam(learning_rate, eps=config.adam_eps)]
+    if scalable:
+        steps.append(optax.inject_hyperparams(optax.scale)(step_size=1.0))
+    return optax.flatten(optax.chain(*steps))
+
+
+def set_lr_scale(opt_state, factor):
+    """The optimiser state of a `scalable` optimiser with its learning-rate factor set (traceable)."""
+    def injected(node) -> bool:  # optax's Inject(Stateful)HyperparamsState, whichever this version makes
+        return hasattr(node, "hyperparams") and hasattr(node, "_replace")
+
+    def fix(node):
+        if injected(node):
+            return node._replace(hyperparams={**node.hyperparams, "step_size": jnp.asarray(factor, jnp.float32)})
+        return node
+
+    return jax.tree_util.tree_map(fix, opt_state, is_leaf=injected)
 
 
 LossFn = Callable[[Any, Any], tuple[jax.Array, dict[str, jax.Array]]]

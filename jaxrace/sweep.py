@@ -60,15 +60,35 @@ def seed_mesh(num_seeds: int, devices: int):
     return Mesh(available[:count], ("seed",))
 
 
-def seed_keys(seed: int, num_seeds: int, mesh):
-    """The seeds' keys as one global array sharded over the mesh (each process supplies its own shards)."""
+def seed_keys(seed: int, num_seeds: int, mesh, repeat: int = 1):
+    """The seeds' keys (tiled `repeat` times, once per hyperparameter value) as one global array sharded over
+    the mesh (each process supplies its own shards)."""
     import jax
     import numpy as np
+
+    keys = np.tile(np.asarray(jax.random.split(jax.random.PRNGKey(seed), num_seeds)), (repeat, 1))
+    return global_array(keys, mesh)
+
+
+def global_array(values, mesh):
+    import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
-    keys = np.asarray(jax.random.split(jax.random.PRNGKey(seed), num_seeds))
     sharding = NamedSharding(mesh, PartitionSpec("seed"))
-    return jax.make_array_from_callback(keys.shape, sharding, lambda index: keys[index])
+    return jax.make_array_from_callback(values.shape, sharding, lambda index: values[index])
+
+
+def parse_rates(text, default: float) -> list[float]:
+    """--lr '3e-3,6e-3' -> [0.003, 0.006]; none given: the preset's rate."""
+    if not text:
+        return [default]
+    try:
+        rates = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise UsageError(f"--lr must be comma-separated positive numbers, got {text!r}") from None
+    if any(not r > 0 for r in rates):
+        raise UsageError(f"--lr must be comma-separated positive numbers, got {text!r}")
+    return rates
 
 
 def gather(tree):
@@ -128,11 +148,15 @@ def sweep_pit(args, out: Path) -> dict:
         raise UsageError(str(err)) from None
     if args.updates is not None:
         config = dataclasses.replace(config, num_updates=args.updates)
-    mesh = seed_mesh(args.seeds, args.devices)
+    rates = parse_rates(args.lr, config.ppo.learning_rate)
+    runs = len(rates) * args.seeds  # run r: rate rates[r // seeds], seed r % seeds
+    mesh = seed_mesh(runs, args.devices)
     start = time.perf_counter()
-    init, run = pit_train.make_train_parts(config)
-    train = jax.jit(jax.vmap(lambda key: run(init(key, table), config.num_updates)))
-    runner, metrics = train(seed_keys(args.seed, args.seeds, mesh))
+    init, run = pit_train.make_train_parts(config, lr_axis=True)
+    train = jax.jit(jax.vmap(lambda key, scale: run(init(key, table, scale), config.num_updates)))
+    keys = seed_keys(args.seed, args.seeds, mesh, repeat=len(rates))
+    scales = np.repeat(np.asarray(rates, np.float32) / config.ppo.learning_rate, args.seeds)
+    runner, metrics = train(keys, global_array(scales, mesh))
     races = jax.jit(lambda p: pit_train.compare(config, p, table))(runner.train_state.params)
     params, races, metrics = gather((runner.train_state.params, races, metrics))
     wall = time.perf_counter() - start
@@ -141,26 +165,39 @@ def sweep_pit(args, out: Path) -> dict:
         out.mkdir(parents=True, exist_ok=True)
     dp = float(races["dp_optimal"].t_total)
     learned = races["learned"].t_total.astype(float)
-    for k in range(args.seeds if writer else 0):
-        export.save_params(out / f"seed_{k}", jax.tree_util.tree_map(lambda x, k=k: x[k], params), {
-            "layer": "pit", "network": {"class": "PitMLP", "hidden": list(config.hidden),
-                                        "obs_dim": config.env.obs_dim, "n_actions": 2},
-            "config": export.config_to_dict(config), "seed": args.seed, "seed_index": k,
-            "lap_table": table_name, "t_total": float(learned[k])}, force=True)
-    curves = np.asarray(metrics["greedy_t_total"])  # (seeds, updates)
+    reward = np.asarray(metrics["mean_reward"])[:, -1]
+    curves = np.asarray(metrics["greedy_t_total"])  # (runs, updates)
+    groups = []
+    for i, rate in enumerate(rates):
+        runs_of_rate = slice(i * args.seeds, (i + 1) * args.seeds)
+        prefix = "" if len(rates) == 1 else f"lr_{rate:g}_"
+        for k in range(args.seeds if writer else 0):
+            r = i * args.seeds + k
+            export.save_params(out / f"{prefix}seed_{k}", jax.tree_util.tree_map(lambda x, r=r: x[r], params), {
+                "layer": "pit", "network": {"class": "PitMLP", "hidden": list(config.hidden),
+                                            "obs_dim": config.env.obs_dim, "n_actions": 2},
+                "config": export.config_to_dict(config), "learning_rate": rate, "seed": args.seed,
+                "seed_index": k, "lap_table": table_name, "t_total": float(learned[r])}, force=True)
+        t, g = learned[runs_of_rate], 100 * (learned[runs_of_rate] / dp - 1)
+        groups.append({"learning_rate": rate, "per_seed": {"t_total_s": t.tolist(), "gap_to_dp_pct": g.tolist(),
+                                                           "final_reward": reward[runs_of_rate].tolist()},
+                       "aggregate": _aggregate({"t_total_s": t, "gap_to_dp_pct": g,
+                                                "final_reward": reward[runs_of_rate]})})
     if writer:
         viz.write_sweep_curves(out / "sweep.png", curves, "greedy T_total on the lap table (s)", reference=dp,
-                               reference_label=f"DP optimum {dp:.2f} s")
-    return {
+                               reference_label=f"DP optimum {dp:.2f} s",
+                               groups=[f"lr {r:g}" for r in rates] if len(rates) > 1 else None)
+    report = {
         "layer": "pit", "seeds": args.seeds, "devices": len(mesh.devices.flat), "lap_table": table_name,
-        "per_seed": {"t_total_s": learned.tolist(), "gap_to_dp_pct": (100 * (learned / dp - 1)).tolist(),
-                     "final_reward": np.asarray(metrics["mean_reward"])[:, -1].tolist()},
-        "aggregate": _aggregate({"t_total_s": learned, "gap_to_dp_pct": 100 * (learned / dp - 1),
-                                 "final_reward": np.asarray(metrics["mean_reward"])[:, -1]}),
         "dp_optimal_s": dp, "best_threshold_s": float(races["best_threshold"].t_total),
-        "wall_s": wall, "env_steps": config.total_steps * args.seeds,
-        "steps_per_s": config.total_steps * args.seeds / wall,
+        "wall_s": wall, "env_steps": config.total_steps * runs, "steps_per_s": config.total_steps * runs / wall,
+        **{k: groups[0][k] for k in ("per_seed", "aggregate")},
     }
+    if len(rates) > 1:
+        report["learning_rates"] = groups
+        report["aggregate"] = {f"lr {g['learning_rate']:g} {name}": v for g in groups
+                               for name, v in g["aggregate"].items()}
+    return report
 
 
 def sweep_driver(args, out: Path) -> dict:

@@ -360,15 +360,21 @@ def write_reward_curves(path, pit_rewards=None, driver_history=None) -> None:
     plt.close(fig)
 
 
-def write_sweep_curves(path, curves, ylabel: str, reference: float | None = None, reference_label: str = "") -> None:
-    """Every seed's learning curve (curves: (seeds, points)), their mean, and an optional reference line."""
+def write_sweep_curves(path, curves, ylabel: str, reference: float | None = None, reference_label: str = "",
+                       groups: list[str] | None = None) -> None:
+    """Every run's learning curve (curves: (runs, points)), the mean of each group of runs (e.g. one learning
+    rate's seeds; runs are split evenly in order), and an optional reference line."""
     plt = _pyplot()
     curves = np.atleast_2d(np.asarray(curves, np.float64))
     x = np.arange(1, curves.shape[1] + 1)
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for k, curve in enumerate(curves):
-        ax.plot(x, curve, color="tab:blue", alpha=0.35, lw=1, label="seeds" if k == 0 else None)
-    ax.plot(x, curves.mean(0), color="tab:blue", lw=2.2, label=f"mean of {curves.shape[0]} seeds")
+    names = groups or ["seeds"]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for g, (name, part) in enumerate(zip(names, np.split(curves, len(names)))):
+        colour = colours[g % len(colours)]
+        for curve in part:
+            ax.plot(x, curve, color=colour, alpha=0.3, lw=1)
+        ax.plot(x, part.mean(0), color=colour, lw=2.2, label=f"{name}: mean of {part.shape[0]} seeds")
     if reference is not None:
         ax.axhline(reference, color="black", ls="--", lw=1, label=reference_label)
     ax.set_xlabel("update" if curves.shape[1] > 1 else "")

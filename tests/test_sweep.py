@@ -112,3 +112,33 @@ def test_bad_flags_exit_2_before_compiling(argv, tmp_path, capsys):
     assert _exit_code(argv) == 2
     err = capsys.readouterr().err
     assert "error" in err and "Traceback" not in err
+
+
+def test_learning_rate_axis_is_vmapped_beside_the_seeds(tmp_path, capsys):
+    import dataclasses
+
+    import jax
+
+    from jaxrace import pit_train, strategy
+
+    out = tmp_path / "lr"
+    assert cli.main(["sweep", "--layer", "pit", "--seeds", "2", "--updates", "4", "--lr", "1e-3,6e-3",
+                     "--devices", "1", "--out", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    groups = report["learning_rates"]
+    assert [g["learning_rate"] for g in groups] == [1e-3, 6e-3]
+    assert sorted(p.name for p in out.glob("*.npz")) == [f"lr_{r}_seed_{k}.npz" for r in ("0.001", "0.006")
+                                                        for k in (0, 1)]
+    a, _ = export.load_params(out / "lr_0.001_seed_0")
+    b, meta = export.load_params(out / "lr_0.006_seed_0")
+    assert meta["learning_rate"] == 6e-3
+    assert any(not np.allclose(x, y) for x, y in zip(export.flatten_params(a).values(),
+                                                     export.flatten_params(b).values()))
+    # the preset's own rate inside the sweep trains exactly what the plain trainer trains
+    config = dataclasses.replace(pit_train.preset("fast"), num_updates=4)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    plain = jax.jit(jax.vmap(lambda k: pit_train.make_train(config)(k, strategy.default_lap_table())))(keys)
+    flat = export.flatten_params(jax.tree_util.tree_map(lambda x: np.asarray(x[0]), plain[0].train_state.params))
+    for name, value in export.flatten_params(b).items():
+        np.testing.assert_allclose(value, flat[name], rtol=1e-5, atol=1e-7, err_msg=name)
+    assert cli.main(["sweep", "--layer", "pit", "--lr", "0,1e-3", "--out", str(tmp_path / "bad")]) == 2
