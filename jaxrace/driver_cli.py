@@ -125,52 +125,56 @@ def train_driver(config, out: Path, seed: int = 0, devices: int = 1, eval_seeds=
                disable=quiet)
     kill_after = int(os.environ.get(KILL_AFTER_CHUNKS, "0"))
     chunks_run = 0
-    for phase_index, (phase, n_updates, imitation) in enumerate(phases):
-        if n_updates == 0 or phase_index < at["phase"]:
-            continue
-        runner = train.shard_runner(trainer.with_optimizer(runner, imitation=imitation), mesh_devices)
-        chunk = trainer.make_chunk(imitation=imitation)
-        first_chunk = 0
-        if resume and phase_index == at["phase"]:
-            # the saved state came out of this phase's chunk: its output's shapes are the template
-            template = jax.eval_shape(lambda r, chunk=chunk: chunk(r, env_params, profiles, 0)[0], runner)
-            runner, _ = checkpoint.load_state(state_path, template)
-            runner = train.shard_runner(jax.tree_util.tree_map(jax.numpy.asarray, runner), mesh_devices)
-            first_chunk = at["chunk"]
-        t0 = time.perf_counter()
-        compiled = chunk.lower(runner, env_params, profiles, 0).compile()
-        compile_s += time.perf_counter() - t0
-        n_chunks = -(-n_updates // config.updates_per_chunk)
-        for index in range(first_chunk, n_chunks):
+    with _stop_on_ctrl_c() as stop:
+        for phase_index, (phase, n_updates, imitation) in enumerate(phases):
+            if n_updates == 0 or phase_index < at["phase"]:
+                continue
+            runner = train.shard_runner(trainer.with_optimizer(runner, imitation=imitation), mesh_devices)
+            chunk = trainer.make_chunk(imitation=imitation)
+            first_chunk = 0
+            if resume and phase_index == at["phase"]:
+                # the saved state came out of this phase's chunk: its output's shapes are the template
+                template = jax.eval_shape(lambda r, chunk=chunk: chunk(r, env_params, profiles, 0)[0], runner)
+                runner, _ = checkpoint.load_state(state_path, template)
+                runner = train.shard_runner(jax.tree_util.tree_map(jax.numpy.asarray, runner), mesh_devices)
+                first_chunk = at["chunk"]
             t0 = time.perf_counter()
-            runner, metrics = compiled(runner, env_params, profiles, index)
-            # XLA may hand some leaves back laid out differently (e.g. empty arrays): re-place them so the
-            # next call matches the compiled input shardings (a no-op for leaves already in place)
-            runner = train.shard_runner(runner, mesh_devices)
-            metrics = jax.tree_util.tree_map(lambda x: np.asarray(x).mean(), metrics)  # blocks
-            wall = time.perf_counter() - t0
-            chunk_s += wall
-            done_updates += config.updates_per_chunk
-            row = {"phase": phase, "update": done_updates,
-                   "decisions": done_updates * decisions_per_update,
-                   "decisions_per_s": config.updates_per_chunk * decisions_per_update / wall,
-                   "wall_s": time.perf_counter() - start,
-                   **{k: float(v) for k, v in metrics.items()}}
-            history.append(row)
-            with metrics_path.open("a") as handle:
-                handle.write(json.dumps(row) + "\n")
-            _checkpoint(export, out, runner, config, seed, row)
-            at = {"phase": phase_index, "chunk": index + 1, "done_updates": done_updates, "compile_s": compile_s,
-                  "chunk_s": chunk_s, "rows": len(history)}
-            checkpoint.save_state(state_path, runner, {"identity": identity, "at": at})
-            chunks_run += 1
-            if kill_after and chunks_run >= kill_after:
-                os.kill(os.getpid(), signal.SIGKILL)
-            bar.update(config.updates_per_chunk)
-            bar.set_postfix(phase=phase, sps=f"{row['decisions_per_s']:.0f}", ret=f"{row['episode_return']:.1f}",
-                            laps=f"{row['laps']:.0f}", lap_s=f"{row['lap_time']:.1f}", crash=f"{row['crash_rate']:.2f}")
-        if imitation and config.num_updates:  # keep the warm start: the report races it beside the final driver
-            _export_actor(export, out / "driver_imitation", runner, config, seed)
+            compiled = chunk.lower(runner, env_params, profiles, 0).compile()
+            compile_s += time.perf_counter() - t0
+            n_chunks = -(-n_updates // config.updates_per_chunk)
+            for index in range(first_chunk, n_chunks):
+                t0 = time.perf_counter()
+                runner, metrics = compiled(runner, env_params, profiles, index)
+                # XLA may hand some leaves back laid out differently (e.g. empty arrays): re-place them so the
+                # next call matches the compiled input shardings (a no-op for leaves already in place)
+                runner = train.shard_runner(runner, mesh_devices)
+                metrics = jax.tree_util.tree_map(lambda x: np.asarray(x).mean(), metrics)  # blocks
+                wall = time.perf_counter() - t0
+                chunk_s += wall
+                done_updates += config.updates_per_chunk
+                row = {"phase": phase, "update": done_updates,
+                       "decisions": done_updates * decisions_per_update,
+                       "decisions_per_s": config.updates_per_chunk * decisions_per_update / wall,
+                       "wall_s": time.perf_counter() - start,
+                       **{k: float(v) for k, v in metrics.items()}}
+                history.append(row)
+                with metrics_path.open("a") as handle:
+                    handle.write(json.dumps(row) + "\n")
+                _checkpoint(export, out, runner, config, seed, row)
+                at = {"phase": phase_index, "chunk": index + 1, "done_updates": done_updates, "compile_s": compile_s,
+                      "chunk_s": chunk_s, "rows": len(history)}
+                checkpoint.save_state(state_path, runner, {"identity": identity, "at": at})
+                chunks_run += 1
+                if kill_after and chunks_run >= kill_after:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                if stop["asked"]:  # Ctrl-C: this chunk is saved; leave now
+                    raise KeyboardInterrupt
+                bar.update(config.updates_per_chunk)
+                bar.set_postfix(phase=phase, sps=f"{row['decisions_per_s']:.0f}",
+                                ret=f"{row['episode_return']:.1f}", laps=f"{row['laps']:.0f}",
+                                lap_s=f"{row['lap_time']:.1f}", crash=f"{row['crash_rate']:.2f}")
+            if imitation and config.num_updates:  # keep the warm start: the report races it beside the final driver
+                _export_actor(export, out / "driver_imitation", runner, config, seed)
     bar.close()
     train_s = chunk_s  # the compiled chunks alone (decisions/s is measured over these)
     final_stem = out / ("driver_ppo" if (out / "driver_imitation.npz").is_file() else "driver")
@@ -235,6 +239,34 @@ def _select_driver(out: Path, final_stem: Path, quiet: bool, seeds=VALIDATION_SE
         print(f"validation tracks {list(seeds)} (10 laps, one stop): {scores}; driver.npz = {best}", file=sys.stderr)
     return {"validation_seeds": list(seeds), "laps": race_eval.VALIDATION_LAPS, "plan": races["driver_ppo"]["plan"],
             "scores": scores, "chosen": best}
+
+
+class _stop_on_ctrl_c:
+    """Within the block, the first Ctrl-C (SIGINT) only asks to stop: the loop finishes and saves its chunk,
+    then raises KeyboardInterrupt; a second one interrupts at once. (Outside the main thread: no handler.)"""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.flag = {"asked": False}
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            def ask(signum, frame):
+                if self.flag["asked"]:
+                    raise KeyboardInterrupt
+                self.flag["asked"] = True
+                print("\nstopping after this chunk (Ctrl-C again to stop at once)", file=sys.stderr)
+
+            self.previous = signal.signal(signal.SIGINT, ask)
+        return self.flag
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+        return False
 
 
 def _saved_position(checkpoint, state_path: Path) -> dict:

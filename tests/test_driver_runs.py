@@ -76,9 +76,10 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
         time.sleep(0.2)
     assert proc.poll() is None, "finished before it could be interrupted"
     os.kill(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err[-2000:]
-    assert "interrupted" in err and "--resume" in err and "Traceback" not in err
+    assert "stopping after this chunk" in err and "interrupted" in err and "--resume" in err
+    assert "Traceback" not in err
     from jaxrace import checkpoint
 
     with np.load(out / "resume.npz") as archive:
