@@ -34,6 +34,21 @@ def save_state(path: Path, tree, position: dict) -> None:
     _atomic_write(Path(path), lambda handle: write_npz(handle, flat))
 
 
+def read_position(path: Path) -> dict:
+    """The position saved with a state, read without knowing the tree's structure."""
+    path = Path(path)
+    if not path.is_file():
+        raise ExportError(f"{path}: no saved training state")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            header = json.loads(archive["header"].tobytes().decode())
+    except (ValueError, OSError, KeyError, zipfile.BadZipFile) as err:
+        raise ExportError(f"{path}: unreadable training state ({err})") from None
+    if header.get("format") != FORMAT:
+        raise ExportError(f"{path}: not a {FORMAT} file")
+    return header["position"]
+
+
 def _shape_dtype(leaf):
     if hasattr(leaf, "shape") and hasattr(leaf, "dtype"):  # arrays and jax.ShapeDtypeStruct
         return tuple(leaf.shape), np.dtype(leaf.dtype)

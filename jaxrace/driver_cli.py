@@ -270,17 +270,13 @@ class _stop_on_ctrl_c:
 
 
 def _saved_position(checkpoint, state_path: Path) -> dict:
-    """The host-loop position stored in resume.npz (read without knowing the runner's structure)."""
-    import numpy as np
-
+    """The host-loop position stored in resume.npz."""
     if not state_path.is_file():
         raise UsageError(f"--resume: no {state_path} (nothing to resume; start without --resume)")
     try:
-        with np.load(state_path, allow_pickle=False) as archive:
-            header = json.loads(archive["header"].tobytes().decode())
-    except (ValueError, OSError, KeyError) as err:
-        raise UsageError(f"--resume: {state_path} is unreadable ({err})") from None
-    return header["position"]
+        return checkpoint.read_position(state_path)
+    except checkpoint.ExportError as err:
+        raise UsageError(f"--resume: {err}") from None
 
 
 def _start_from(export, runner, stem: Path, config):

@@ -139,7 +139,13 @@ def race_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> d
     track_cfg = saved_track_config(meta)
     reward_mode = pit_meta.get("config", {}).get("env", {}).get("reward_mode", "race_time")
     if args.cars > 1:
-        return _grid_report(args, out, driver, pit, seeds[0], laps, locals())
+        grid = race_eval.race_grid(seeds[0], laps, args.cars, track_cfg=track_cfg, mode=mode, actor=actor,
+                                   actor_params=actor_params, driver_env=meta["env"], pit_net=pit_net,
+                                   pit_params=pit_params, pit_obs_dim=pit_meta["network"]["obs_dim"],
+                                   driver_table=driver_table, expert_table=expert_table)
+        grid.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": mode,
+                     "wall_s": time.perf_counter() - start})
+        return _grid_report(args, out, grid)
     entries = race_eval.lineup(laps, driver_table, expert_table, learned_pit=True, thresholds=thresholds,
                                reward_mode=reward_mode, track_dp=table_length is not None)
     logs = race_eval.race_entries(entries, seeds, track_cfg=track_cfg, mode=mode, laps=laps, actor=actor,
@@ -244,16 +250,10 @@ def write_outputs(out: Path, report: dict, text: str) -> None:
         print(f"plots skipped ({err}); install the viz extra: pip install -e '.[viz]'", file=sys.stderr)
 
 
-def _grid_report(args, out, driver, pit, seed, laps, ctx) -> dict:
+def _grid_report(args, out, grid: dict) -> dict:
+    """Print and write a grid race (race_eval.race_grid)."""
     from jaxrace import race_eval
 
-    grid = race_eval.race_grid(seed, laps, args.cars, track_cfg=ctx["track_cfg"], mode=ctx["mode"],
-                               actor=ctx["actor"], actor_params=ctx["actor_params"], driver_env=ctx["meta"]["env"],
-                               pit_net=ctx["pit_net"], pit_params=ctx["pit_params"],
-                               pit_obs_dim=ctx["pit_meta"]["network"]["obs_dim"],
-                               driver_table=ctx["driver_table"], expert_table=ctx["expert_table"])
-    grid.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": ctx["mode"],
-                 "wall_s": time.perf_counter() - ctx["start"]})
     text = race_eval.grid_text(grid)
     if not args.json:
         print(text)

@@ -62,20 +62,13 @@ def write_pit_lap_gif(path: Path, seed: int, laps: int, *, track_cfg, mode, acto
 
 
 def annotate(frames, tele, title: str):
-    from PIL import Image, ImageDraw, ImageFont
+    from jaxrace.viz import caption
 
-    font = ImageFont.load_default(size=max(9, frames.shape[1] // 20))
-    out = []
-    for i, frame in enumerate(frames):
-        img = Image.fromarray(frame)
-        draw = ImageDraw.Draw(img)
+    texts = []
+    for i in range(len(frames)):
         status = "IN PIT LANE" if tele["pit_lane"][i] else ("BOX CALLED" if tele["box"][i] else "")
-        lines = [title, f"lap {tele['lap_clock'][i]:5.1f} s  race {tele['race_time'][i]:6.1f} s",
-                 f"fuel {100 * tele['fuel'][i]:4.1f}%  tire {100 * tele['tire'][i]:4.1f}%",
-                 f"{3.6 * tele['speed'][i]:3.0f} km/h  stops {int(tele['stops'][i])}  {status}"]
-        text = "\n".join(lines)
-        box = draw.multiline_textbbox((4, 3), text, font=font)
-        draw.rectangle((box[0] - 2, box[1] - 2, box[2] + 2, box[3] + 2), fill=(0, 0, 0))
-        draw.multiline_text((4, 3), text, font=font, fill=(255, 255, 255))
-        out.append(np.asarray(img))
-    return np.stack(out)
+        texts.append("\n".join([
+            title, f"lap {tele['lap_clock'][i]:5.1f} s  race {tele['race_time'][i]:6.1f} s",
+            f"fuel {100 * tele['fuel'][i]:4.1f}%  tire {100 * tele['tire'][i]:4.1f}%",
+            f"{3.6 * tele['speed'][i]:3.0f} km/h  stops {int(tele['stops'][i])}  {status}"]))
+    return caption(frames, texts)

@@ -86,21 +86,26 @@ def _telemetry(env, state, params):
 
 def annotate(frames, tele, title: str = ""):
     """Frames with a text box: lap, lap time, fuel, tire, speed (PIL, host side)."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    size = frames.shape[1]
-    font = ImageFont.load_default(size=max(9, size // 20))
-    out = []
-    for i, frame in enumerate(frames):
-        img = Image.fromarray(frame)
-        draw = ImageDraw.Draw(img)
+    texts = []
+    for i in range(len(frames)):
         done = tele["laps_done"][i] >= 1
-        lines = [
+        texts.append("\n".join([
             f"{title}lap {'1 done' if done else 1}  {_clock(tele['lap_time'][i])}",
             f"fuel {100 * tele['fuel'][i]:.1f}%  tire {100 * tele['tire'][i]:.1f}%",
             f"{3.6 * tele['speed'][i]:.0f} km/h",
-        ]
-        text = "\n".join(lines)
+        ]))
+    return caption(frames, texts)
+
+
+def caption(frames, texts):
+    """Each frame with its text in a black box at the top left (PIL, host side)."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.load_default(size=max(9, frames.shape[1] // 20))
+    out = []
+    for frame, text in zip(frames, texts):
+        img = Image.fromarray(frame)
+        draw = ImageDraw.Draw(img)
         box = draw.multiline_textbbox((4, 3), text, font=font)
         draw.rectangle((box[0] - 2, box[1] - 2, box[2] + 2, box[3] + 2), fill=(0, 0, 0))
         draw.multiline_text((4, 3), text, font=font, fill=(255, 255, 255))

@@ -82,6 +82,5 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
     assert "Traceback" not in err
     from jaxrace import checkpoint
 
-    with np.load(out / "resume.npz") as archive:
-        assert "header" in archive.files and len(archive.files) > 10
-    assert checkpoint.FORMAT == "jaxrace-state/1"
+    position = checkpoint.read_position(out / "resume.npz")
+    assert position["at"]["chunk"] >= 1 and position["at"]["rows"] == position["at"]["chunk"]

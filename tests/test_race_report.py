@@ -61,7 +61,7 @@ def test_report_tables_ranking_files_and_gif(exports, tmp_path, capsys):
     assert race["t_total_s"] == pytest.approx(race["t_drive_s"] + race["t_pit_s"], abs=1e-3)
     assert race["t_total_s"] == pytest.approx(sum(r["lap_time_s"] for r in race["laps"]), abs=0.01)
     assert "trace" in race and len(race["trace"]["fuel"]) > 10
-    assert "lap table" not in report["driver_table"] or "expert" in report["driver_table"]
+    assert "no lap table beside --pit" in report["driver_table"]  # the exports carry none: the expert's is used
 
     # --json: one object, with the targets, without the traces; an existing report is kept without --force
     assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--thresholds", "0.3", "--json")) == 0

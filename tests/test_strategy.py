@@ -236,10 +236,9 @@ def test_length_scale_scales_the_lap_and_is_observed(table):
         np.testing.assert_allclose(obs[3:], [k * base[1], k * base[2]], rtol=1e-5)  # this lap's fuel and wear
         _, _, _, _, _, info = S.step(jax.random.PRNGKey(0), state, jnp.asarray(S.STAY_OUT), table, config)
         assert float(info["lap_seconds"]) == pytest.approx(k * base[0], rel=1e-5)
-    # the DP on a scaled table equals the env raced at that scale
+    # the env raced at scale 1.5 equals the scaled table raced at scale 1 (what the per-track DP plans on)
     scaled = S.scaled_table(table, 1.5)
-    dp = S.dp_optimum(scaled, CONFIG)
-    raced = S.rollout(lambda obs, plan=dp.plan: jnp.asarray(0), table, CONFIG, S.start_state(scale=1.5))
+    raced = S.rollout(S.never_pit_policy, table, CONFIG, S.start_state(scale=1.5))
     never = S.rollout(S.never_pit_policy, scaled, CONFIG)
     assert float(raced.t_total) == pytest.approx(float(never.t_total), rel=1e-5)
     # resets draw the scale from the range
