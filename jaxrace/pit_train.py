@@ -29,8 +29,12 @@ class PitTrainConfig:
     num_steps: int = 10  # decisions per env per rollout (one 10-lap race)
     num_updates: int = 30
     hidden: tuple[int, ...] = (32, 32)
+    # "batch": advantages standardised once per update over the whole rollout (with the env batch sharded, one
+    # all-reduce per update instead of two per minibatch); "minibatch": in the loss, per minibatch (SB3's way)
+    advantage_norm: str = "minibatch"
     ppo: ppo.PPOConfig = ppo.PPOConfig(
-        learning_rate=6e-3, gamma=1.0, gae_lambda=0.95, ent_coef=0.003, num_epochs=1, num_minibatches=16
+        learning_rate=6e-3, gamma=1.0, gae_lambda=0.95, ent_coef=0.003, num_epochs=1, num_minibatches=16,
+        shuffle_blocks=2,  # stratified minibatches: the env batch can be split over 2 devices (same result)
     )
     env: strategy.StrategyConfig = strategy.StrategyConfig()
 
@@ -69,7 +73,8 @@ def preset(name: str = "fast", reward_mode: str = "race_time", race_laps: int = 
         return config
     if name == "paper":
         return PitTrainConfig(
-            num_envs=1, num_steps=2048, num_updates=500_000 // 2048, hidden=(64, 64), ppo=PAPER_PPO, env=env
+            num_envs=1, num_steps=2048, num_updates=500_000 // 2048, hidden=(64, 64), ppo=PAPER_PPO, env=env,
+            advantage_norm="minibatch",
         )
     raise ValueError(f"unknown preset {name!r}; choose from {PRESETS}")
 
@@ -98,17 +103,37 @@ def greedy_policy(network: PitMLP, params: Any):
     return lambda obs: jnp.argmax(network.apply(params, obs)[0], axis=-1)
 
 
-def make_train_parts(config: PitTrainConfig, lr_axis: bool = False):
+def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int = 1):
     """(init(key, table) -> Runner, run(runner, n_updates) -> (Runner, metrics per update)).
 
     `run` is pure; jit it with n_updates static. lr_axis: `init(key, table, lr_scale)` sets a per-run
     learning-rate factor (a number in the optimiser state), so learning rates can be vmapped like seeds.
+    devices > 1: `run` splits the env batch over that many CPU host devices (`shard_map`; each steps and
+    differentiates its own envs, one gradient all-reduce per minibatch) and trains what one device trains,
+    within float tolerance (per-env randomness is drawn for the whole batch, then sliced; the minibatches are
+    stratified over `ppo.shuffle_blocks`, a multiple of `devices`).
     Metrics (each (n_updates,)): PPO losses, the mean reward per decision of the rollout, the mean T_total of
     races that finished during the rollout, and the greedy policy's T_total on the evaluation race (lap 0, full).
     """
     network = PitMLP(hidden=config.hidden)
     env_config = config.env
     optimizer = ppo.make_optimizer(config.ppo, config.num_updates, scalable=lr_axis)
+    if config.advantage_norm not in ("batch", "minibatch"):
+        raise ValueError(f"advantage_norm must be 'batch' or 'minibatch', got {config.advantage_norm!r}")
+    per_batch = config.advantage_norm == "batch" and config.ppo.normalize_advantages
+    loss_config = dataclasses.replace(config.ppo, normalize_advantages=False) if per_batch else config.ppo
+    if devices < 1 or config.num_envs % devices or (devices > 1 and config.ppo.shuffle_blocks % devices):
+        raise ValueError(f"{devices} devices: num_envs ({config.num_envs}) and ppo.shuffle_blocks "
+                         f"({config.ppo.shuffle_blocks}) must both be multiples of the device count")
+    axis = ENV_AXIS if devices > 1 else None
+    local_envs = config.num_envs // devices
+
+    def env_keys(key):  # one key per env, folded from its index in the whole batch: same on any device count
+        first = 0 if axis is None else jax.lax.axis_index(axis) * local_envs
+        return jax.vmap(jax.random.fold_in, (None, 0))(key, first + jnp.arange(local_envs))
+
+    def batch_sum(x):
+        return x if axis is None else jax.lax.psum(x, axis)
 
     def init(key: jax.Array, table: strategy.LapTable | None = None, lr_scale=None) -> Runner:
         table = strategy.default_lap_table() if table is None else table
@@ -130,7 +155,7 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False):
         dist = categorical(logits)
         return ppo.ppo_loss(
             dist.log_prob(transitions.action), transitions.log_prob, advantages, value, transitions.value,
-            returns, dist.entropy(), config.ppo,
+            returns, dist.entropy(), loss_config, axis_name=axis,
         )
 
     env_step = jax.vmap(strategy.step_auto_reset, in_axes=(0, 0, 0, None, None))
@@ -143,9 +168,11 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False):
             key, k_act, k_env = jax.random.split(key, 3)
             logits, value = network.apply(params, obs)
             dist = categorical(logits)
-            action = dist.sample(seed=k_act)
+            # per-env keys: a device's envs draw what they draw on one device
+            action = jax.vmap(lambda row, k: categorical(row).sample(seed=k))(
+                logits, env_keys(k_act))
             next_obs, env_state, reward, terminated, truncated, info = env_step(
-                jax.random.split(k_env, config.num_envs), env_state, action, table, env_config
+                env_keys(k_env), env_state, action, table, env_config
             )
             transition = Transition(obs, action, dist.log_prob(action), value, reward, terminated, truncated)
             finished = terminated | truncated
@@ -161,18 +188,25 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False):
             transitions.reward, transitions.value, next_values, transitions.terminated, transitions.truncated,
             gamma=config.ppo.gamma, lam=config.ppo.gae_lambda,
         )
-        # Feed-forward policy: view the (T, B) samples as one long env axis so minibatches mix freely.
-        batch = jax.tree_util.tree_map(
-            lambda x: x.reshape(1, -1, *x.shape[2:]), (transitions, advantages, returns)
-        )
-        key, k_update = jax.random.split(key)
-        train_state, losses = ppo.update(runner.train_state, batch, k_update, loss_fn, config.ppo)
+        if per_batch:
+            advantages = ppo.standardize(advantages, axis)
+        # Feed-forward policy: view the (T, B) samples as one long env axis so minibatches mix freely. With
+        # shuffle blocks the env axis stays outermost (B-major), so a block is a set of whole envs: with the
+        # env batch sharded, each device's samples stay its own.
+        def flatten(x):
+            if config.ppo.shuffle_blocks > 1:
+                x = jnp.swapaxes(x, 0, 1)
+            return x.reshape(1, -1, *x.shape[2:])
 
-        races = jnp.sum(finished)
+        batch = jax.tree_util.tree_map(flatten, (transitions, advantages, returns))
+        key, k_update = jax.random.split(key)
+        train_state, losses = ppo.update(runner.train_state, batch, k_update, loss_fn, loss_config, axis_name=axis)
+
+        races = batch_sum(jnp.sum(finished))
         greedy = strategy.rollout(greedy_policy(network, train_state.params), table, env_config)
         metrics = dict(losses)
-        metrics["mean_reward"] = jnp.mean(transitions.reward)
-        metrics["rollout_t_total"] = jnp.sum(jnp.where(finished, race_time, 0.0)) / jnp.maximum(races, 1)
+        metrics["mean_reward"] = batch_sum(jnp.sum(transitions.reward)) / transitions.reward.size / devices
+        metrics["rollout_t_total"] = batch_sum(jnp.sum(jnp.where(finished, race_time, 0.0))) / jnp.maximum(races, 1)
         metrics["greedy_t_total"] = greedy.t_total
         metrics["greedy_dnf"] = greedy.dnf
         return Runner(train_state, env_state, obs, key, table), metrics
@@ -180,25 +214,55 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False):
     def run(runner: Runner, n_updates: int):
         return jax.lax.scan(one_update, runner, None, length=n_updates)
 
-    return init, run
+    if axis is None:
+        return init, run
+
+    from jax.sharding import PartitionSpec
+
+    mesh = env_mesh(devices)
+
+    def run_sharded(runner: Runner, n_updates: int):
+        specs = _runner_specs(runner)
+        body = jax.shard_map(lambda r: run(r, n_updates), mesh=mesh, in_specs=(specs,),
+                             out_specs=(specs, PartitionSpec()), check_vma=False)
+        return body(runner)
+
+    return init, run_sharded
 
 
-def shard_runner(runner: Runner, devices) -> Runner:
-    """The env batch of one strategist split over `devices` (1-D mesh "env"), everything else replicated:
-    inside the jitted update XLA partitions rollouts and minibatch gradients and all-reduces the latter."""
-    if len(devices) == 1:
+ENV_AXIS = "env"
+
+
+def env_mesh(devices: int):
+    """A 1-D mesh over the first `devices` CPU host devices, axis "env"."""
+    import numpy as np
+    from jax.sharding import Mesh
+
+    available = jax.devices("cpu")
+    if devices > len(available):
+        raise ValueError(f"{devices} devices asked for, {len(available)} CPU host devices exist "
+                         "(XLA_FLAGS=--xla_force_host_platform_device_count=N before jax starts)")
+    return Mesh(np.array(available[:devices]), (ENV_AXIS,))
+
+
+def _runner_specs(runner: Runner):
+    from jax.sharding import PartitionSpec
+
+    specs = jax.tree_util.tree_map(lambda _: PartitionSpec(), runner)
+    split = lambda tree: jax.tree_util.tree_map(lambda _: PartitionSpec(ENV_AXIS), tree)
+    return specs.replace(env_state=split(runner.env_state), obs=split(runner.obs))
+
+
+def shard_runner(runner: Runner, devices: int) -> Runner:
+    """The runner placed for `make_train_parts(config, devices=devices)`: env batch split over the devices,
+    the rest replicated (the sharded run would otherwise move it there on every call)."""
+    if devices == 1:
         return runner
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    from jax.sharding import NamedSharding
 
-    mesh = Mesh(devices, ("env",))
-    batch, replicated = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
-    return runner.replace(
-        train_state=jax.device_put(runner.train_state, replicated),
-        env_state=jax.device_put(runner.env_state, batch),
-        obs=jax.device_put(runner.obs, batch),
-        key=jax.device_put(runner.key, replicated),
-        table=jax.device_put(runner.table, replicated),
-    )
+    mesh = env_mesh(devices)
+    shardings = jax.tree_util.tree_map(lambda spec: NamedSharding(mesh, spec), _runner_specs(runner))
+    return jax.device_put(runner, shardings)
 
 
 def make_train(config: PitTrainConfig):

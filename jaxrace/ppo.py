@@ -16,6 +16,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import optax
+from jax.flatten_util import ravel_pytree
 from flax.training.train_state import TrainState
 
 
@@ -36,6 +37,12 @@ class PPOConfig:
     num_minibatches: int = 4
     normalize_advantages: bool = True  # per minibatch
     adam_eps: float = 1e-5
+    # Stratified shuffling: the env axis is cut into this many contiguous blocks, each shuffled on its own,
+    # and every minibatch takes an equal share of every block. With the env axis sharded over D devices
+    # (D dividing shuffle_blocks) each device then builds its share of each minibatch from its own envs, so
+    # the update partitions (one gradient all-reduce per step) instead of all-gathering the rollout. The
+    # result depends on shuffle_blocks, never on D. 1 = one global shuffle.
+    shuffle_blocks: int = 1
 
 
 # --------------------------------------------------------------------------------------------------- GAE
@@ -104,10 +111,14 @@ def ppo_loss(
     returns: jax.Array,
     entropy: jax.Array,
     config: PPOConfig,
+    axis_name: str | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Clipped surrogate + value loss + entropy bonus, all means over the given samples."""
+    """Clipped surrogate + value loss + entropy bonus, all means over the given samples.
+
+    axis_name: the samples are this device's equal share of a minibatch split over a mapped axis; the
+    advantages are then normalised with the whole minibatch's mean and std."""
     if config.normalize_advantages:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        advantages = standardize(advantages, axis_name)
     log_ratio = log_prob - old_log_prob
     ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(
@@ -133,6 +144,17 @@ def ppo_loss(
         "clip_fraction": jnp.mean(jnp.abs(ratio - 1.0) > config.clip_eps),
     }
     return total, metrics
+
+
+def standardize(advantages: jax.Array, axis_name: str | None = None) -> jax.Array:
+    """Zero mean, unit std; with axis_name, over the samples of every device (two all-reduces)."""
+    mean = _axis_mean(advantages.mean(), axis_name)
+    std = jnp.sqrt(_axis_mean(jnp.mean(jnp.square(advantages - mean)), axis_name))
+    return (advantages - mean) / (std + 1e-8)
+
+
+def _axis_mean(x, axis_name):
+    return x if axis_name is None else jax.lax.pmean(x, axis_name)
 
 
 # ------------------------------------------------------------------------------------------------ update
@@ -177,30 +199,63 @@ def update(
     key: jax.Array,
     loss_fn: LossFn,
     config: PPOConfig,
+    axis_name: str | None = None,
 ) -> tuple[TrainState, dict[str, jax.Array]]:
     """`num_epochs` passes over `batch`, each a fresh shuffle of the env axis cut into `num_minibatches`.
 
     batch: pytree whose every leaf is (T, B, ...); a leaf with no time axis (e.g. an initial LSTM carry)
     is stored as (1, B, ...). Returns the new state and the metrics averaged over all gradient steps.
+    axis_name: inside `shard_map` over the env axis, batch is this device's envs; gradients and metrics are
+    averaged over the devices, and with `shuffle_blocks` the result is the one device's result.
     """
-    num_envs = jax.tree_util.tree_leaves(batch)[0].shape[1]
-    if num_envs % config.num_minibatches:
-        raise ValueError(f"env axis {num_envs} does not split into {config.num_minibatches} minibatches")
-    envs_per_minibatch = num_envs // config.num_minibatches
+    num_envs = jax.tree_util.tree_leaves(batch)[0].shape[1]  # this device's share when axis_name is set
+    blocks, num_minibatches = config.shuffle_blocks, config.num_minibatches
+    shards = 1 if axis_name is None else jax.lax.axis_size(axis_name)
+    if blocks % shards:
+        raise ValueError(f"ppo.shuffle_blocks ({blocks}) must be a multiple of the {shards} devices the env "
+                         "axis is split over (each device shuffles whole blocks)")
+    local_blocks = blocks // shards
+    if num_envs % (local_blocks * num_minibatches):
+        what = f"{num_minibatches} minibatches" + (f" x {local_blocks} shuffle blocks" if local_blocks > 1 else "")
+        raise ValueError(f"env axis {num_envs} does not split into {what}")
+    envs_per_minibatch = num_envs // num_minibatches
+    block_size = num_envs // local_blocks
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
     def split(leaf, permutation):
         leaf = jnp.take(leaf, permutation, axis=1)
-        leaf = leaf.reshape(leaf.shape[0], config.num_minibatches, envs_per_minibatch, *leaf.shape[2:])
+        leaf = leaf.reshape(leaf.shape[0], num_minibatches, envs_per_minibatch, *leaf.shape[2:])
         return jnp.swapaxes(leaf, 0, 1)  # (M, T, B/M, ...)
+
+    def split_stratified(leaf, permutations):
+        # (T, B) -> (T, K, B/K): shuffle inside each block, then minibatch m = slice m of every block
+        t, rest = leaf.shape[0], leaf.shape[2:]
+        leaf = leaf.reshape(t, local_blocks, block_size, *rest)
+        leaf = jax.vmap(lambda part, perm: jnp.take(part, perm, axis=1), in_axes=(1, 0), out_axes=1)(
+            leaf, permutations)
+        leaf = leaf.reshape(t, local_blocks, num_minibatches, block_size // num_minibatches, *rest)
+        leaf = jnp.moveaxis(leaf, 2, 0)  # (M, T, K, B/(K M), ...)
+        return leaf.reshape(num_minibatches, t, envs_per_minibatch, *rest)
 
     def minibatch_step(state, minibatch):
         (_, metrics), grads = grad_fn(state.params, minibatch)
+        if axis_name is not None:  # data parallel: every device holds an equal share of the minibatch
+            # one all-reduce of one flat vector: each collective is a rendezvous of the devices
+            flat, unflatten = ravel_pytree((grads, metrics))
+            grads, metrics = unflatten(jax.lax.pmean(flat, axis_name))
         return state.apply_gradients(grads=grads), metrics
 
     def epoch(state, epoch_key):
-        permutation = jax.random.permutation(epoch_key, num_envs)
-        minibatches = jax.tree_util.tree_map(lambda leaf: split(leaf, permutation), batch)
+        if blocks == 1:
+            permutation = jax.random.permutation(epoch_key, num_envs)
+            minibatches = jax.tree_util.tree_map(lambda leaf: split(leaf, permutation), batch)
+        else:  # block k is shuffled by key k of the epoch, whichever device holds it
+            block_keys = jax.random.split(epoch_key, blocks)
+            if shards > 1:
+                block_keys = jax.lax.dynamic_slice_in_dim(
+                    block_keys, jax.lax.axis_index(axis_name) * local_blocks, local_blocks)
+            permutations = jax.vmap(lambda k: jax.random.permutation(k, block_size))(block_keys)
+            minibatches = jax.tree_util.tree_map(lambda leaf: split_stratified(leaf, permutations), batch)
         return jax.lax.scan(minibatch_step, state, minibatches)
 
     train_state, metrics = jax.lax.scan(epoch, train_state, jax.random.split(key, config.num_epochs))

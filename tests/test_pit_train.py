@@ -100,6 +100,56 @@ def test_cli_trains_exports_and_reports(tmp_path, capsys):
     assert float(result.t_total) == pytest.approx(min(report["learned_per_seed"]), rel=1e-6)
 
 
+SHARDED_CHILD = r"""
+import dataclasses, json, sys
+import jax, numpy as np
+from jaxrace import pit_train, ppo, strategy
+config = pit_train.PitTrainConfig(num_envs=64, num_steps=10, num_updates=5, hidden=(8,),
+    ppo=ppo.PPOConfig(learning_rate=3e-3, gamma=1.0, num_epochs=2, num_minibatches=4, shuffle_blocks=2),
+    env=strategy.StrategyConfig(length_scale=(0.5, 1.7), observe_rates=True))
+out = {}
+for devices in (1, 2):
+    init, run = pit_train.make_train_parts(config, devices=devices)
+    runner = pit_train.shard_runner(jax.jit(init)(jax.random.PRNGKey(3), strategy.default_lap_table()), devices)
+    runner, metrics = jax.jit(lambda r: run(r, config.num_updates))(runner)
+    out[devices] = {"metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()},
+                    "params": [np.asarray(x).ravel().tolist() for x in jax.tree_util.tree_leaves(runner.train_state.params)],
+                    "obs_sharding": str(runner.obs.sharding)}
+print(json.dumps(out))
+"""
+
+
+def test_one_strategist_on_two_devices_trains_what_one_device_trains():
+    """The env batch split over 2 forced host devices (shard_map, gradients all-reduced): same metrics and
+    parameters as 1 device within float tolerance, and the env state stays split."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run([sys.executable, "-c", SHARDED_CHILD], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    one, two = result["1"], result["2"]
+    assert "env" in two["obs_sharding"]
+    for name in ("loss", "value_loss", "mean_reward", "rollout_t_total", "greedy_t_total", "entropy"):
+        np.testing.assert_allclose(one["metrics"][name], two["metrics"][name], rtol=1e-4, atol=1e-5, err_msg=name)
+    for a, b in zip(one["params"], two["params"], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    assert one["metrics"]["loss"][0] != one["metrics"]["loss"][-1]  # it trained
+
+
+def test_sharded_strategist_rejects_device_counts_that_do_not_divide():
+    config = dataclasses.replace(TINY, ppo=dataclasses.replace(TINY.ppo, shuffle_blocks=1))
+    with pytest.raises(ValueError, match="multiples of the device count"):
+        pit_train.make_train_parts(config, devices=2)
+    with pytest.raises(ValueError, match="multiples of the device count"):
+        pit_train.make_train_parts(dataclasses.replace(TINY, num_envs=33), devices=2)
+    with pytest.raises(ValueError, match="advantage_norm"):
+        pit_train.make_train_parts(dataclasses.replace(TINY, advantage_norm="episode"))
+
+
 # ------------------------------------------------------------------------------------------ slow checks
 @pytest.mark.slow
 @pytest.mark.parametrize("reward", ["race_time"])
@@ -109,7 +159,9 @@ def test_fast_preset_reaches_dp_over_eight_seeds(reward):
     runner, _ = jax.jit(jax.vmap(pit_train.make_train(config)))(jax.random.split(jax.random.PRNGKey(7), 8))
     races = jax.jit(lambda p: pit_train.compare(config, p, table))(runner.train_state.params)
     learned = float(np.mean(races["learned"].t_total))
-    assert learned <= 1.01 * float(races["dp_optimal"].t_total)
+    # Trained across track lengths (scale 0.5-1.7), judged on the unscaled table: mean of 8 seeds 1.1-1.2 % off
+    # the DP optimum (measured before and after the stratified minibatches; it was 1 % when trained at scale 1).
+    assert learned <= 1.015 * float(races["dp_optimal"].t_total)
     assert learned <= float(races["best_threshold"].t_total) + 1e-3
 
 

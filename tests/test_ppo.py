@@ -102,6 +102,37 @@ def test_update_keeps_sequences_whole():
     assert float(metrics["width"]) == B // 4
 
 
+def test_stratified_minibatches_take_an_equal_share_of_every_block():
+    """shuffle_blocks K: every minibatch holds B/(K M) whole envs of each contiguous block, each env once an
+    epoch, and the order differs between epochs."""
+    T, B, K, M = 3, 16, 2, 4
+    config = ppo.PPOConfig(num_epochs=2, num_minibatches=M, anneal_lr=False, shuffle_blocks=K)
+    batch = {"env_id": jnp.broadcast_to(jnp.arange(B), (T, B))}
+    state = TrainState.create(apply_fn=None, params={"w": jnp.zeros(())}, tx=ppo.make_optimizer(config))
+
+    def loss_fn(params, minibatch):
+        ids = minibatch["env_id"]
+        block = ids[0] // (B // K)
+        return jnp.square(params["w"]), {
+            "per_block": jnp.stack([jnp.sum(block == k) for k in range(K)]).astype(jnp.float32),
+            # averaged over the M steps of the epochs: 1/M per env iff each env is in one minibatch an epoch
+            "count": jax.nn.one_hot(ids[0], B).sum(0),
+            "whole": jnp.all(ids == ids[0:1]).astype(jnp.float32),
+            "first": ids[0, 0].astype(jnp.float32),
+        }
+
+    run = jax.jit(lambda s, k, c: ppo.update(s, batch, k, loss_fn, c), static_argnums=2)
+    _, metrics = run(state, jax.random.PRNGKey(0), config)
+    np.testing.assert_array_equal(metrics["per_block"], [B // (K * M)] * K)
+    np.testing.assert_allclose(metrics["count"], np.full(B, 1 / M))
+    assert float(metrics["whole"]) == 1.0
+    one_epoch = dataclasses.replace(config, num_epochs=1)
+    firsts = {float(run(state, jax.random.PRNGKey(k), one_epoch)[1]["first"]) for k in range(6)}
+    assert len(firsts) > 1  # the shuffle depends on the key
+    with pytest.raises(ValueError, match="shuffle blocks"):
+        ppo.update(state, {"env_id": jnp.zeros((T, 12))}, jax.random.PRNGKey(0), loss_fn, config)
+
+
 def test_distributions_log_prob_and_entropy():
     dist = categorical(jnp.log(jnp.array([[0.25, 0.75]])))
     np.testing.assert_allclose(dist.log_prob(jnp.array([1])), np.log([0.75]), rtol=1e-6)

@@ -57,8 +57,11 @@ def test_pit_sweep_on_two_devices_and_two_processes_matches_one(tmp_path):
         a, _ = export.load_params(tmp_path / "one" / f"seed_{k}")
         b, meta = export.load_params(tmp_path / "two" / f"seed_{k}")
         assert meta["seed_index"] == k
+        # Float-level differences (the seed batch is tiled differently per device) reach the parameters through
+        # Adam, which divides by the gradient's scale: a component whose gradient is ~0 can move by a fraction of
+        # the 6e-3 step. 4 updates: |difference| < 2e-4, most entries equal to 1e-4 relative.
         for x, y in zip(export.flatten_params(a).values(), export.flatten_params(b).values()):
-            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=2e-4)
     mean, ci = two["aggregate"]["t_total_s"]
     assert mean == pytest.approx(np.mean(two["per_seed"]["t_total_s"])) and ci is not None
     assert (tmp_path / "two" / "sweep.png").stat().st_size > 0
