@@ -75,8 +75,8 @@ def main() -> None:
             for devices in (1, 2):
                 env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}
                 out = subprocess.run([sys.executable, "-c", CHILD, str(args.seeds), str(args.updates),
-                                      str(args.repeats), str(devices), mode, args.advantage_norm], env=env, capture_output=True,
-                                     text=True, check=True)
+                                      str(args.repeats), str(devices), mode, args.advantage_norm], env=env,
+                                     capture_output=True, text=True, check=True)
                 rows[devices] = json.loads(out.stdout.strip().splitlines()[-1])
                 rates[devices].append(rows[devices]["steps_per_s"])
             ratios.append(rows[2]["steps_per_s"] / rows[1]["steps_per_s"])

@@ -108,9 +108,10 @@ def _add_calibrate(sub) -> None:
 
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train a layer: the driver, the pit strategist, or both (all)")
-    p.add_argument("layer", choices=["driver", "pit", "all"],
+    p.add_argument("layer", choices=["driver", "pit", "all", "joint"],
                    help="driver: the CNN-LSTM from pixels; pit: the strategist; all: driver, then calibrate the "
-                   "lap table on it, then the strategist")
+                   "lap table on it, then the strategist; joint: both layers together in one compiled loop, "
+                   "warm-started from --driver and --pit")
     p.add_argument("--seed", type=non_negative_int, default=0, help="base random seed")
     p.add_argument("--out", default=None, help="run directory (default runs/LAYER, make train: runs/default)")
     p.add_argument("--force", action="store_true", help="replace existing exports in --out")
@@ -144,6 +145,11 @@ def _add_train(sub) -> None:
                      help="all: keep the driver already in --out; measure its lap table and train the strategist")
     drv.add_argument("--validation-seeds", default="2000-2009",
                      help="track seeds that pick driver.npz between the warm start and the PPO result")
+    jnt = p.add_argument_group("joint")
+    jnt.add_argument("--driver", default="experiments/pretrained/driver.npz",
+                     help="driver export to warm-start from ('' = fresh)")
+    jnt.add_argument("--pit", default="experiments/pretrained/pit.npz",
+                     help="strategist export to warm-start from ('' = fresh)")
     p.set_defaults(run="jaxrace.train_cli:run_train")
 
 
@@ -169,6 +175,9 @@ def _add_race(sub) -> None:
     p.add_argument("--cars", type=positive_int, default=1,
                    help="2-4: the hierarchical agent and baselines on one track from a grid, with contact")
     p.add_argument("--human", default=None, help="lap CSV from `jaxrace play`: shown beside the model's laps")
+    p.add_argument("--versus", default=None, metavar="DRIVER,PIT",
+                   help="another driver + strategist pair (e.g. the layers trained apart) raced hierarchically on "
+                   "the same tracks in the same run, ranked and compared track by track")
     p.add_argument("--out", default=None, help="folder for race.json, race.md and the PNG plots")
     p.add_argument("--gif", default=None, help="also write a GIF of the hierarchical agent's pit-stop lap")
     p.add_argument("--force", action="store_true", help="replace files in --out")

@@ -309,7 +309,8 @@ def driver_metadata(config, seed: int) -> dict:
 
     return {
         "layer": "driver",
-        "network": {"class": "DriverActor", "encoder": config.encoder, "hidden": config.hidden},
+        "network": {"class": "DriverActor", "encoder": config.encoder, "hidden": config.hidden,
+                    "extra_inputs": 1 if config.box_input else 0},
         "env": {"frame_size": config.frame_size, "view_metres": config.view_metres,
                 "action_repeat": config.action_repeat},
         "config": export.config_to_dict(config),
@@ -355,7 +356,12 @@ def run_train_all(args) -> dict:
                        preset="fast", reward="race_time", force=True, quiet=args.json)
     report = {"driver": driver, "lap_table": table_source, "pit": pit}
     _write_reward_curves(out, pit)
-    report["race"] = hierarchical_race(out, seed=RACE_SEED, quiet=args.json)
+    # Then both layers together, warm-started from the pair just trained apart (jaxrace.joint): on 20 held-out
+    # tracks the joint pair finished as often and 1.2 % faster (experiments/results/joint_20). The race report
+    # races the joint pair, with the pair trained apart beside it.
+    report["joint"] = _train_joint_phase(out, args)
+    report["race"] = hierarchical_race(out, seed=RACE_SEED, quiet=args.json, driver=out / "joint" / "driver",
+                                       pit=out / "joint" / "pit", versus=(out / "driver", out / "pit"))
     (out / "report.md").write_text(race_report_markdown(report))
     if not args.json:
         print((out / "report.md").read_text())
@@ -365,17 +371,38 @@ def run_train_all(args) -> dict:
 RACE_SEED = 1000  # the held-out track of the 10-lap race report at the end of `train all`
 
 
-def hierarchical_race(out: Path, seed: int = RACE_SEED, quiet: bool = False) -> dict:
-    """The 10-lap race report of the run's driver and strategist on a held-out track, in OUT/race/."""
+def _train_joint_phase(out: Path, args) -> dict:
+    """`train all`'s last phase: OUT/joint/, the joint preset on the driver's architecture and tracks."""
+    from jaxrace.joint_cli import joint_preset, train_joint
+
+    driver_config = driver_preset(args.preset)
+    config = joint_preset("tiny" if args.preset == "tiny" else "default")
+    same = {name: getattr(driver_config, name) for name in ("encoder", "hidden", "frame_size", "view_metres",
+                                                             "action_repeat", "track", "track_pool", "track_seed")}
+    config = dataclasses.replace(config, driver=dataclasses.replace(config.driver, **same))
+    (out / "joint").mkdir(parents=True, exist_ok=True)
+    print("training both layers together (joint) ...", file=sys.stderr)
+    return train_joint(config, out / "joint", seed=args.seed, driver_stem=out / "driver", pit_stem=out / "pit",
+                       quiet=args.json, preset="tiny" if args.preset == "tiny" else "default")
+
+
+def hierarchical_race(out: Path, seed: int = RACE_SEED, quiet: bool = False, driver: Path | None = None,
+                      pit: Path | None = None, versus: tuple | None = None) -> dict:
+    """The 10-lap race report of the run's driver and strategist (stems; default OUT/driver, OUT/pit) on a
+    held-out track, in OUT/race/; versus: another (driver, pit) pair raced beside them."""
     from jaxrace.cli import build_parser
     from jaxrace.hierarchy_cli import race_report
 
+    driver = out / "driver" if driver is None else driver
+    pit = out / "pit" if pit is None else pit
     race_dir = out / "race"
-    args = build_parser().parse_args(["race", "--driver", str(out / "driver.npz"), "--pit", str(out / "pit.npz"),
-                                      "--seed", str(seed), "--out", str(race_dir), "--gif",
-                                      str(race_dir / "pit_lap.gif"), "--force"] + (["--json"] if quiet else []))
+    argv = ["race", "--driver", f"{driver}.npz", "--pit", f"{pit}.npz", "--seed", str(seed), "--out", str(race_dir),
+            "--gif", str(race_dir / "pit_lap.gif"), "--force"] + (["--json"] if quiet else [])
+    if versus is not None:
+        argv += ["--versus", f"{versus[0]}.npz,{versus[1]}.npz"]
+    args = build_parser().parse_args(argv)
     race_dir.mkdir(parents=True, exist_ok=True)
-    report = race_report(args, out / "driver", out / "pit", [seed], 10)
+    report = race_report(args, driver, pit, [seed], 10)
     return {"dir": str(race_dir), "ranking": report["ranking"], "targets": report.get("targets"),
             "t_total_s": {e["name"]: e["t_total_mean_s"] for e in report["entries"]},
             "text": (race_dir / "race.md").read_text()}
@@ -434,9 +461,16 @@ def race_report_markdown(report: dict) -> str:
         "Training curves: `curve.png` (driver), `reward_curves.png` (reward per update and cumulative, both layers).",
         "",
     ]
+    joint = report.get("joint")
+    if joint:
+        lines += ["## Both layers trained together (`joint/`), warm-started from the two above",
+                  f"- {joint['updates']} updates, {fmt(joint['decisions_per_s'], ',.0f')} decisions/s, "
+                  f"{joint['strategist_calls']:.0f} strategist calls, {joint['pit_stops']:.0f} stops, "
+                  f"{joint['dnfs']:.0f} DNFs in training", ""]
     race = report.get("race")
     if race:
-        lines += ["## Both layers together: 10-lap race in the full environment (`race/`)", "",
+        who = "the joint pair, beside the pair trained apart (versus)" if joint else "the run's driver and strategist"
+        lines += [f"## Both layers racing: 10-lap race in the full environment (`race/`), {who}", "",
                   race["text"].split("\n", 2)[-1].strip(), "",
                   "Plots: `race/race_lap_times.png`, `race/race_resources.png`; GIF: `race/pit_lap.gif`.", ""]
     return "\n".join(lines)

@@ -45,7 +45,9 @@ def driver_policy(actor: DriverActor, actor_params):
 
     def act(state, obs, carry, box):
         frames = obs.frame[None, :1]
-        carry, mean, log_std = actor.apply(actor_params, carry, frames, jnp.zeros((1, 1), bool))
+        called = (state.race.box_pending[:1] | (jnp.asarray(box) > 0.5)).astype(jnp.float32)
+        extra = called[None, :, None][..., : actor.extra_inputs]  # the box state, if the actor reads it
+        carry, mean, log_std = actor.apply(actor_params, carry, frames, jnp.zeros((1, 1), bool), extra)
         action = squashed_gaussian(mean[0], log_std).mode()
         return to_env_action(action, jnp.full((1,), box, action.dtype)), carry
 

@@ -6,6 +6,7 @@ over all tracks; with --out writes race.json, race.md and PNG plots; with --gif 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -61,9 +62,10 @@ def load_pit(stem: Path):
     if meta.get("layer") != "pit":
         raise UsageError(f"{stem}.json is not a strategist export (layer {meta.get('layer')!r})")
     net = meta["network"]
-    if net.get("obs_dim") not in (3, 5):
+    if net.get("obs_dim") not in (3, 5, 6):
         raise UsageError(f"{stem}: the race needs a strategist that reads fuel, tire, laps left (obs_dim 3) and "
-                         f"optionally the lap's fuel and wear (5), got obs_dim {net.get('obs_dim')}")
+                         f"optionally the lap's fuel and wear (5) and the last lap time (6), got obs_dim "
+                         f"{net.get('obs_dim')}")
     network = PitMLP(hidden=tuple(net["hidden"]))
     template = network.init(jax.random.PRNGKey(0), jnp.zeros((net["obs_dim"],), jnp.float32))
     try:
@@ -114,6 +116,26 @@ def resolve_tables(args, pit: Path, mode: str):
     return driver_table, driver_source, length, expert_table, expert_source
 
 
+VERSUS = "versus: other driver + strategist"
+
+
+def _versus_pair(text: str | None):
+    """(driver stem, pit stem) from --versus DRIVER,PIT, both files checked."""
+    if not text:
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 2 or not all(parts):
+        raise UsageError(f"--versus takes DRIVER,PIT (two exports), got {text!r}")
+    stems = []
+    for part in parts:
+        stem = Path(part)
+        stem = stem.with_suffix("") if stem.suffix in (".npz", ".json") else stem
+        if not stem.with_suffix(".npz").is_file():
+            raise UsageError(f"--versus: no file {stem.with_suffix('.npz')}")
+        stems.append(stem)
+    return tuple(stems)
+
+
 def race_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> dict:
     from jaxrace import race_eval
     from jaxrace.race_cli import load_driver, saved_track_config
@@ -131,6 +153,7 @@ def race_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> d
         if len(seeds) != 1 or human["seed"] != seeds[0]:
             raise UsageError(f"--human: {args.human} was driven on track {human['seed']}; race it with "
                              f"--seed {human['seed']}")
+    versus = _versus_pair(args.versus)
     start = time.perf_counter()
     actor, actor_params, meta = load_driver(driver)
     pit_net, pit_params, pit_meta = load_pit(pit)
@@ -153,6 +176,18 @@ def race_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> d
                                   pit_params=pit_params, pit_obs_dim=pit_meta["network"]["obs_dim"],
                                   driver_table=driver_table, expert_table=expert_table,
                                   table_length_m=table_length)
+    if versus is not None:  # the other pair's hierarchical race, same tracks, same program shape
+        other_actor, other_params, other_meta = load_driver(versus[0])
+        other_net, other_pit, other_pit_meta = load_pit(versus[1])
+        if saved_track_config(other_meta) != track_cfg or other_meta["env"] != meta["env"]:
+            raise UsageError(f"--versus: {versus[0]} was trained on another kind of track or frame than {driver}")
+        other = race_eval.Entry(VERSUS, "learned", entries[0].strategy, f"{versus[0]}.npz + {versus[1]}.npz")
+        other_logs = race_eval.race_entries(
+            [other], seeds, track_cfg=track_cfg, mode=mode, laps=laps, actor=other_actor,
+            actor_params=other_params, driver_env=other_meta["env"], pit_net=other_net, pit_params=other_pit,
+            pit_obs_dim=other_pit_meta["network"]["obs_dim"], driver_table=driver_table, expert_table=expert_table)
+        entries = entries + [dataclasses.replace(other, driver="versus")]
+        logs = {**logs, "versus": other_logs["learned"]}
     report = race_eval.summarise(entries, logs, seeds, laps, with_trace=True)
     report.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": mode,
                    "pit_reward": reward_mode, "driver_table": driver_source, "expert_table": expert_source,

@@ -16,8 +16,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import optax
-from jax.flatten_util import ravel_pytree
 from flax.training.train_state import TrainState
+from jax.flatten_util import ravel_pytree
 
 
 @dataclasses.dataclass(frozen=True)

@@ -54,8 +54,10 @@ def run_race(args) -> dict:
         raise UsageError(f"--cars must be 1 to 4, got {args.cars}")
     if args.cars > 1 and len(seeds) != 1:
         raise UsageError("--cars races one track: give --seed S")
+    if args.cars > 1 and getattr(args, "versus", None):
+        raise UsageError("--versus belongs to the single-car report, not to a grid race (--cars)")
     if not hierarchical:
-        for flag in ("human", "out", "gif", "table"):
+        for flag in ("human", "out", "gif", "table", "versus"):
             if getattr(args, flag, None):
                 raise UsageError(f"--{flag} needs --pit (it belongs to the hierarchical race report)")
         return race_seeds(driver, seeds, laps=laps, quiet=args.json)
@@ -76,10 +78,12 @@ def load_driver(stem: Path):
     if meta.get("layer") != "driver":
         raise UsageError(f"{stem}.json is not a driver export (layer {meta.get('layer')!r})")
     net = meta["network"]
-    actor = DriverActor(encoder=net["encoder"], hidden=net["hidden"])
+    extra = int(net.get("extra_inputs", 0))
+    actor = DriverActor(encoder=net["encoder"], hidden=net["hidden"], extra_inputs=extra)
     size = meta["env"]["frame_size"]
     template = actor.init(jax.random.PRNGKey(0), ResetLSTM.initial_carry(1, net["hidden"]),
-                          jnp.zeros((1, 1, size, size, 3), jnp.uint8), jnp.zeros((1, 1), bool))
+                          jnp.zeros((1, 1, size, size, 3), jnp.uint8), jnp.zeros((1, 1), bool),
+                          jnp.zeros((1, 1, extra)))
     try:
         params, meta = export.load_params(stem, template=template)
     except export.ExportError as err:

@@ -72,6 +72,12 @@ class DriverConfig:
     # the probability that a decision inside the approach (decision point to pit entry) asks for a stop; the
     # request latches in the env, the expert's labels slow for the lane. ~0.02 boxes ~40 % of laps.
     box_request_rate: float = 0.02
+    # The actor also reads the box state as a number (1 = a stop is called and not yet served), beside the
+    # frame's HUD: the strategist's decision as an explicit input (joint training, jaxrace.joint)
+    box_input: bool = False
+    # The 15 s of a stop count against the driver's reward (time_cost per second of race clock). With a
+    # strategist deciding the stops, the driver is not to blame for them: joint training turns this off.
+    pit_time_in_reward: bool = True
     track_seed: int = 0
     track: TrackConfig = field(default_factory=TrackConfig)
     ppo: ppo.PPOConfig = field(
@@ -112,11 +118,13 @@ class Runner:
     episode_return: jax.Array  # (B,)
     key: jax.Array
     update: jax.Array  # () PPO updates done
+    side: object = ()  # a strategist's own state when one rides along (jaxrace.joint), else empty
 
 
 @struct.dataclass
 class Transition:
     frame: jax.Array  # (B, H, W, 3) uint8
+    extra: jax.Array  # (B, E) the actor's extra inputs (E = 1 with box_input, else 0)
     features: jax.Array  # (B, F)
     reset: jax.Array  # (B,) previous done
     action: jax.Array  # (B, 3) squashed
@@ -137,7 +145,8 @@ class DriverTrainer:
         if config.start_fuel is not None or config.start_tire is not None:
             inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
         self.wrapped = AutoReset(ActionRepeat(inner, config.action_repeat))
-        self.actor = DriverActor(encoder=config.encoder, hidden=config.hidden)
+        self.actor = DriverActor(encoder=config.encoder, hidden=config.hidden,
+                                 extra_inputs=1 if config.box_input else 0)
         self.critic = Critic()
         race = dict(num_laps=config.num_laps, max_steps=config.max_decisions * config.action_repeat,
                     crash_cost=config.crash_cost)
@@ -158,7 +167,7 @@ class DriverTrainer:
         frames = obs.frame[None, :, 0]
         done = jnp.zeros((cfg.num_envs,), bool)
         params = {
-            "actor": self.actor.init(k_actor, carry, frames, done[None]),
+            "actor": self.actor.init(k_actor, carry, frames, done[None], self._extra(env_state, None)[None]),
             "critic": self.critic.init(k_critic, obs.features[:, 0]),
         }
         tx = ppo.make_optimizer(cfg.ppo, cfg.num_updates)
@@ -175,16 +184,37 @@ class DriverTrainer:
         )
 
     # ----------------------------------------------------------------------------------------- rollout
-    def _rollout(self, runner: Runner, env_params, profiles, beta, imitation: bool):
-        """num_steps decisions in every env. beta = probability that an env executes the expert's action."""
+    def _extra(self, env_state, box):
+        """(B, E) the actor's extra inputs: the box state (pending, or called with this action)."""
+        if not self.config.box_input:
+            return jnp.zeros((env_state.race.box_pending.shape[0], 0))
+        called = env_state.race.box_pending[:, 0]
+        if box is not None:
+            called = called | (box > 0.5)
+        return called.astype(jnp.float32)[:, None]
+
+    def _rollout(self, runner: Runner, env_params, profiles, beta, imitation: bool, strategist=None):
+        """num_steps decisions in every env. beta = probability that an env executes the expert's action.
+
+        strategist: None (box calls at random, box_request_rate) or an object whose
+        `decide(side, env_state, key) -> (box (B,), side, record)` calls the stops and whose
+        `observe(side, before, after, info, done) -> (side, record)` follows the race; its records come back
+        as a third trajectory (time-major) and `runner.side` carries its state."""
         cfg = self.config
         params = runner.train_state.params
 
         def step(carry, _):
-            env_state, obs, done, lstm, ep_ret, key = carry
+            env_state, obs, done, lstm, ep_ret, side, key = carry
             key, k_act, k_env, k_mix, k_box = jax.random.split(key, 5)
             frame, features = obs.frame[:, 0], obs.features[:, 0]
-            lstm, mean, log_std = self.actor.apply(params["actor"], lstm, frame[None], done[None])
+            box, decided = None, {}
+            if strategist is not None:
+                box, side, decided = strategist.decide(side, env_state, k_box)
+            elif cfg.box_request_rate > 0:
+                box = (_approaching_pit(env_state, env_params)
+                       & (jax.random.uniform(k_box, (cfg.num_envs,)) < cfg.box_request_rate)).astype(jnp.float32)
+            extra = self._extra(env_state, box)
+            lstm, mean, log_std = self.actor.apply(params["actor"], lstm, frame[None], done[None], extra[None])
             dist = squashed_gaussian(mean[0], log_std)
             action, log_prob = dist.sample_and_log_prob(k_act)
             if imitation:  # the student drives its mode while it learns to imitate: noise only crashes it
@@ -203,18 +233,22 @@ class DriverTrainer:
             else:
                 executed = action
             keys = jax.random.split(k_env, cfg.num_envs)
-            box = None
-            if cfg.box_request_rate > 0:
-                box = (_approaching_pit(env_state, env_params)
-                       & (jax.random.uniform(k_box, (cfg.num_envs,)) < cfg.box_request_rate)).astype(jnp.float32)
+            before = env_state
             obs, env_state, reward, new_done, info = jax.vmap(self.wrapped.step, (0, 0, 0, None))(
                 keys, env_state, to_env_action(executed, box)[:, None, :], env_params
             )
             reward = reward[:, 0]
+            if not cfg.pit_time_in_reward:  # give back the stop's seconds the env charged
+                race = env_params.race
+                reward = reward + race.time_cost * race.pit_time * info["pit_served"][:, 0]
+            followed = {}
+            if strategist is not None:
+                side, followed = strategist.observe(side, before, env_state, info, new_done)
             final_value = self.critic.apply(params["critic"], info["final_features"][:, 0])
             ep_ret = ep_ret + reward
             t = Transition(
-                frame=frame, features=features, reset=done, action=executed, log_prob=log_prob, value=value,
+                frame=frame, extra=extra, features=features, reset=done, action=executed, log_prob=log_prob,
+                value=value,
                 reward=reward, terminated=info["terminated"], truncated=info["truncated"],
                 final_value=final_value, target=target,
             )
@@ -230,11 +264,16 @@ class DriverTrainer:
                 "speed": info["speed"][:, 0].mean(),
             }
             ep_ret = jnp.where(new_done, 0.0, ep_ret)
-            return (env_state, obs, new_done, lstm, ep_ret, key), (t, stats)
+            return (env_state, obs, new_done, lstm, ep_ret, side, key), (t, stats, {**decided, **followed})
 
-        init = (runner.env_state, runner.obs, runner.done, runner.carry, runner.episode_return, runner.key)
-        (env_state, obs, done, lstm, ep_ret, key), (traj, stats) = jax.lax.scan(step, init, None, cfg.num_steps)
-        runner = runner.replace(env_state=env_state, obs=obs, done=done, carry=lstm, episode_return=ep_ret, key=key)
+        init = (runner.env_state, runner.obs, runner.done, runner.carry, runner.episode_return, runner.side,
+                runner.key)
+        (env_state, obs, done, lstm, ep_ret, side, key), (traj, stats, side_traj) = jax.lax.scan(
+            step, init, None, cfg.num_steps)
+        runner = runner.replace(env_state=env_state, obs=obs, done=done, carry=lstm, episode_return=ep_ret,
+                                side=side, key=key)
+        if strategist is not None:
+            return runner, traj, _summarise(stats), side_traj
         return runner, traj, _summarise(stats)
 
     # ----------------------------------------------------------------------------------------- updates
@@ -256,7 +295,7 @@ class DriverTrainer:
     def _policy(self, params, mb):
         carry = (mb["carry"][0][0], mb["carry"][1][0])
         traj = mb["traj"]
-        _, mean, log_std = self.actor.apply(params["actor"], carry, traj.frame, traj.reset)
+        _, mean, log_std = self.actor.apply(params["actor"], carry, traj.frame, traj.reset, traj.extra)
         value = self.critic.apply(params["critic"], traj.features)
         return mean, log_std, value
 

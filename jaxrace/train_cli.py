@@ -15,7 +15,7 @@ from pathlib import Path
 
 from jaxrace.cli import UsageError, check_out_dir
 
-LAYERS = ("driver", "pit", "all")
+LAYERS = ("driver", "pit", "all", "joint")
 PIT_PRESETS = ("fast", "paper")
 
 
@@ -29,6 +29,12 @@ def _chunk_size(num_updates: int, chunks: int = 10) -> int:
 def run_train(args) -> dict:
     if args.layer not in LAYERS:
         raise UsageError(f"layer must be one of {LAYERS}, got {args.layer!r}")
+    if args.layer == "joint":
+        from jaxrace.joint_cli import run_train_joint
+
+        args.out = args.out or "runs/joint"
+        check_out_dir(args.out)
+        return run_train_joint(args)
     if args.layer in ("driver", "all"):
         from jaxrace.driver_cli import run_train_driver
 

@@ -234,6 +234,7 @@ _STYLE = {  # colour, marker, line style: entries that drive the same race overl
     "learned driver + best threshold": ("tab:blue", "^", "-."),
     "learned driver + never pit": ("tab:gray", "x", "-"),
     "expert driver + best threshold": ("tab:green", "D", "-"),
+    "versus: other driver + strategist": ("tab:orange", "P", "--"),
 }
 _WIDTH = {"learned driver + learned strategist": 3.0}
 

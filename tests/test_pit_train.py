@@ -113,7 +113,8 @@ for devices in (1, 2):
     runner = pit_train.shard_runner(jax.jit(init)(jax.random.PRNGKey(3), strategy.default_lap_table()), devices)
     runner, metrics = jax.jit(lambda r: run(r, config.num_updates))(runner)
     out[devices] = {"metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()},
-                    "params": [np.asarray(x).ravel().tolist() for x in jax.tree_util.tree_leaves(runner.train_state.params)],
+                    "params": [np.asarray(x).ravel().tolist()
+                               for x in jax.tree_util.tree_leaves(runner.train_state.params)],
                     "obs_sharding": str(runner.obs.sharding)}
 print(json.dumps(out))
 """
