@@ -28,6 +28,8 @@ mode, norm = sys.argv[5], sys.argv[6]
 config = pit_train.preset("fast")
 import dataclasses
 config = dataclasses.replace(config, num_updates=updates, advantage_norm=norm)
+if mode == "envs":  # stratified minibatches, so the 2-device run trains what the 1-device run trains
+    config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, shuffle_blocks=2))
 table = strategy.default_lap_table()
 init, run = pit_train.make_train_parts(config)
 if mode == "seeds":

@@ -34,7 +34,6 @@ class PitTrainConfig:
     advantage_norm: str = "minibatch"
     ppo: ppo.PPOConfig = ppo.PPOConfig(
         learning_rate=6e-3, gamma=1.0, gae_lambda=0.95, ent_coef=0.003, num_epochs=1, num_minibatches=16,
-        shuffle_blocks=2,  # stratified minibatches: the env batch can be split over 2 devices (same result)
     )
     env: strategy.StrategyConfig = strategy.StrategyConfig()
 
