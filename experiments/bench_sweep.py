@@ -24,12 +24,13 @@ import jax
 from jaxrace import pit_train, strategy
 from jaxrace.sweep import seed_keys, seed_mesh
 seeds, updates, repeats, devices = (int(a) for a in sys.argv[1:5])
-mode, norm = sys.argv[5], sys.argv[6]
+mode, norm, minibatches = sys.argv[5], sys.argv[6], int(sys.argv[7])
 config = pit_train.preset("fast")
 import dataclasses
 config = dataclasses.replace(config, num_updates=updates, advantage_norm=norm)
 if mode == "envs":  # stratified minibatches, so the 2-device run trains what the 1-device run trains
-    config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, shuffle_blocks=2))
+    config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, shuffle_blocks=2,
+                                                                 num_minibatches=minibatches))
 table = strategy.default_lap_table()
 init, run = pit_train.make_train_parts(config)
 if mode == "seeds":
@@ -66,6 +67,8 @@ def main() -> None:
     parser.add_argument("--advantage-norm", choices=["minibatch", "batch"], default="minibatch",
                         help="the strategist's advantage standardisation: per minibatch (default; sharded: two "
                         "more all-reduces a minibatch) or once per update")
+    parser.add_argument("--minibatches", type=int, default=16,
+                        help="one strategist: minibatches per update (the preset's 16; each is one all-reduce)")
     args = parser.parse_args()
     modes = (("seeds", f"sweep of {args.seeds} seeds"), ("envs", "one strategist, env batch sharded"))
     for mode, label in modes:
@@ -77,7 +80,8 @@ def main() -> None:
             for devices in (1, 2):
                 env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}
                 out = subprocess.run([sys.executable, "-c", CHILD, str(args.seeds), str(args.updates),
-                                      str(args.repeats), str(devices), mode, args.advantage_norm], env=env,
+                                      str(args.repeats), str(devices), mode, args.advantage_norm,
+                                      str(args.minibatches)], env=env,
                                      capture_output=True, text=True, check=True)
                 rows[devices] = json.loads(out.stdout.strip().splitlines()[-1])
                 rates[devices].append(rows[devices]["steps_per_s"])
@@ -88,7 +92,7 @@ def main() -> None:
               f"{statistics.median(rates[2]):,.0f} env steps/s; 2 devices / 1 device = "
               f"{statistics.median(ratios):.2f}x (median of {args.rounds} rounds, each the median of "
               f"{args.repeats} calls; {args.updates} updates of the fast preset, advantages standardised per "
-              f"{args.advantage_norm}, compile excluded)", flush=True)
+              f"{args.advantage_norm}, {args.minibatches} minibatches, compile excluded)", flush=True)
 
 
 if __name__ == "__main__":
