@@ -210,7 +210,8 @@ class JointTrainer(DriverTrainer):
         return side.replace(due=due, reference=reference), record
 
     # ----------------------------------------------------------------------------------------- update
-    def _pit_update(self, side: Strategist, last_env_state, stream, key, update_index):
+    def _pit_update(self, side: Strategist, last_env_state, stream, update_index):
+        """num_epochs full-batch PPO steps on the rollout's calls (a few dozen: no minibatches)."""
         cfg = self.joint
         params = side.train_state.params
         _, last_value = self.pit_net.apply(params, self._pit_obs(last_env_state, side.reference))
@@ -263,9 +264,10 @@ class JointTrainer(DriverTrainer):
                 runner, traj, stats, stream = self._rollout(runner, env_params, profiles, jnp.zeros(()), False,
                                                             strategist=self)
                 batch = self._batch(before, runner, traj)
-                key, k_driver, k_pit = jax.random.split(runner.key, 3)
+                # three keys, one unused: the committed joint run (experiments/pretrained/joint) drew them so
+                key, k_driver, _ = jax.random.split(runner.key, 3)
                 train_state, metrics = ppo.update(runner.train_state, batch, k_driver, self._ppo_loss, cfg.ppo)
-                side, pit_metrics = self._pit_update(runner.side, runner.env_state, stream, k_pit, runner.update)
+                side, pit_metrics = self._pit_update(runner.side, runner.env_state, stream, runner.update)
                 runner = runner.replace(train_state=train_state, side=side, key=key, update=runner.update + 1)
                 return runner, {**stats, **metrics, **pit_metrics}
 

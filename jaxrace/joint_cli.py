@@ -36,6 +36,15 @@ def joint_preset(name: str):
     raise UsageError(f"joint preset must be one of {PRESETS}, got {name!r}")
 
 
+def _mean(values) -> float:
+    """Mean over the chunk's updates, ignoring updates without the figure (e.g. lap time with no lap done)."""
+    import numpy as np
+
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if values.size else float("nan")
+
+
 def _stem(path: str | None, flag: str) -> Path | None:
     if not path:
         return None
@@ -68,7 +77,6 @@ def run_train_joint(args) -> dict:
 
 def _warm_start(driver_stem, pit_stem, config):
     """(driver params {"actor"} or None, pit params or None) from exports; shapes are checked by widen_inputs."""
-    from jaxrace import export
     from jaxrace.hierarchy_cli import load_pit
     from jaxrace.race_cli import load_driver
 
@@ -88,7 +96,6 @@ def _warm_start(driver_stem, pit_stem, config):
             raise UsageError(f"--pit {pit_stem}: hidden {list(network.hidden)}, the joint config has "
                              f"{list(config.pit_hidden)}")
         pit_params = params
-    del export
     return driver_params, pit_params
 
 
@@ -125,7 +132,7 @@ def train_joint(config, out: Path, *, seed: int = 0, driver_stem=None, pit_stem=
             runner, metrics = compiled(runner, env_params, profiles, index)
             sums = {k: float(np.asarray(metrics[k]).sum()) for k in
                     ("pit_decisions", "pit_dnfs", "pit_stops", "laps", "episodes")}
-            metrics = {k: float(np.nanmean(np.asarray(v))) for k, v in metrics.items()}  # blocks
+            metrics = {k: _mean(v) for k, v in metrics.items()}  # blocks
             wall = time.perf_counter() - t0
             chunk_s += wall
             done = (index + 1) * cfg.updates_per_chunk
