@@ -24,12 +24,12 @@ $(VENV)/.installed-%: $(VENV)/bin/python pyproject.toml requirements/constraints
 
 install: $(STAMP)  ## create .venv with the pinned dependency set
 
-train: $(STAMP)  ## train the default config (driver, lap table on it, strategist, then both together) into runs/default (~35 min)
+train: $(STAMP)  ## train the default config (driver, lap table on it, strategist, then both together) into runs/default (~30 min)
 	$(VENV)/bin/jaxrace train all --out runs/default --force
 
 race: $(STAMP)  ## the 10-lap race report of the committed joint pair (and the pair trained apart) against baselines (~1 min)
 	$(VENV)/bin/jaxrace race --driver experiments/pretrained/joint/driver.npz --pit experiments/pretrained/joint/pit.npz \
-		--versus experiments/pretrained/driver.npz,experiments/pretrained/pit.npz \
+		--versus experiments/pretrained/driver.npz,experiments/pretrained/pit.npz --table experiments/pretrained/lap_table.json \
 		--seed 1000 --out runs/race --gif runs/race/pit_lap.gif --force
 
 test: $(STAMP)  ## run the default test suite (fast, small configs)

@@ -361,7 +361,8 @@ def run_train_all(args) -> dict:
     # races the joint pair, with the pair trained apart beside it.
     report["joint"] = _train_joint_phase(out, args)
     report["race"] = hierarchical_race(out, seed=RACE_SEED, quiet=args.json, driver=out / "joint" / "driver",
-                                       pit=out / "joint" / "pit", versus=(out / "driver", out / "pit"))
+                                       pit=out / "joint" / "pit", versus=(out / "driver", out / "pit"),
+                                       table=table_path if table_report is not None else None)
     (out / "report.md").write_text(race_report_markdown(report))
     if not args.json:
         print((out / "report.md").read_text())
@@ -387,9 +388,10 @@ def _train_joint_phase(out: Path, args) -> dict:
 
 
 def hierarchical_race(out: Path, seed: int = RACE_SEED, quiet: bool = False, driver: Path | None = None,
-                      pit: Path | None = None, versus: tuple | None = None) -> dict:
+                      pit: Path | None = None, versus: tuple | None = None, table: Path | None = None) -> dict:
     """The 10-lap race report of the run's driver and strategist (stems; default OUT/driver, OUT/pit) on a
-    held-out track, in OUT/race/; versus: another (driver, pit) pair raced beside them."""
+    held-out track, in OUT/race/; versus: another (driver, pit) pair raced beside them; table: the lap table
+    the baselines plan on (default: the one beside the strategist, else the expert's)."""
     from jaxrace.cli import build_parser
     from jaxrace.hierarchy_cli import race_report
 
@@ -400,6 +402,8 @@ def hierarchical_race(out: Path, seed: int = RACE_SEED, quiet: bool = False, dri
             "--gif", str(race_dir / "pit_lap.gif"), "--force"] + (["--json"] if quiet else [])
     if versus is not None:
         argv += ["--versus", f"{versus[0]}.npz,{versus[1]}.npz"]
+    if table is not None:
+        argv += ["--table", str(table)]
     args = build_parser().parse_args(argv)
     race_dir.mkdir(parents=True, exist_ok=True)
     report = race_report(args, driver, pit, [seed], 10)
