@@ -15,7 +15,7 @@ from flax import struct
 
 from jaxrace import reference
 from jaxrace.distributions import squashed_gaussian
-from jaxrace.networks import DriverActor, ResetLSTM, to_env_action
+from jaxrace.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import RaceEnv
 from jaxrace.sim.wrappers import ActionRepeat
@@ -45,8 +45,7 @@ def driver_policy(actor: DriverActor, actor_params):
 
     def act(state, obs, carry, box):
         frames = obs.frame[None, :1]
-        called = (state.race.box_pending[:1] | (jnp.asarray(box) > 0.5)).astype(jnp.float32)
-        extra = called[None, :, None][..., : actor.extra_inputs]  # the box state, if the actor reads it
+        extra = box_state_input(state.race.box_pending[:1], jnp.asarray(box), actor.extra_inputs)[None]
         carry, mean, log_std = actor.apply(actor_params, carry, frames, jnp.zeros((1, 1), bool), extra)
         action = squashed_gaussian(mean[0], log_std).mode()
         return to_env_action(action, jnp.full((1,), box, action.dtype)), carry

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxrace.distributions import squashed_gaussian
-from jaxrace.networks import PitMLP, ResetLSTM, to_env_action
+from jaxrace.networks import PitMLP, ResetLSTM, box_state_input, to_env_action
 from jaxrace.sim import expert
 from jaxrace.sim.env import RaceEnv
 from jaxrace.sim.race import positions
@@ -160,8 +160,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
                                           resource_mode=resource_mode)
             if learned_cars:
                 frames = obs.frame[idx][None]
-                called = (state.race.box_pending[idx] | (box[idx] > 0.5)).astype(jnp.float32)
-                extra = called[None, :, None][..., : actor.extra_inputs]  # the box state, if the actor reads it
+                extra = box_state_input(state.race.box_pending[idx], box[idx], actor.extra_inputs)[None]
                 carry, mean, log_std = actor.apply(actor_params, carry, frames, jnp.zeros((1, len(learned_cars)), bool),
                                                    extra)
                 controls = to_env_action(squashed_gaussian(mean[0], log_std).mode(), box[idx])

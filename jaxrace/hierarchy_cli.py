@@ -123,21 +123,17 @@ def _versus_pair(text: str | None):
     """(driver stem, pit stem) from --versus DRIVER,PIT, both files checked."""
     if not text:
         return None
+    from jaxrace.race_cli import export_stem
+
     parts = [p.strip() for p in text.split(",")]
     if len(parts) != 2 or not all(parts):
         raise UsageError(f"--versus takes DRIVER,PIT (two exports), got {text!r}")
-    stems = []
-    for part in parts:
-        stem = Path(part)
-        stem = stem.with_suffix("") if stem.suffix in (".npz", ".json") else stem
-        if not stem.with_suffix(".npz").is_file():
-            raise UsageError(f"--versus: no file {stem.with_suffix('.npz')}")
-        stems.append(stem)
-    return tuple(stems)
+    return tuple(export_stem(part, "--versus") for part in parts)
 
 
 def race_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> dict:
     from jaxrace import race_eval
+    from jaxrace.hierarchy import PitStrategy
     from jaxrace.race_cli import load_driver, saved_track_config
 
     thresholds = parse_thresholds(args.thresholds)
@@ -181,7 +177,7 @@ def race_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> d
         other_net, other_pit, other_pit_meta = load_pit(versus[1])
         if saved_track_config(other_meta) != track_cfg or other_meta["env"] != meta["env"]:
             raise UsageError(f"--versus: {versus[0]} was trained on another kind of track or frame than {driver}")
-        other = race_eval.Entry(VERSUS, "learned", entries[0].strategy, f"{versus[0]}.npz + {versus[1]}.npz")
+        other = race_eval.Entry(VERSUS, "learned", PitStrategy.learned(laps), f"{versus[0]}.npz + {versus[1]}.npz")
         other_logs = race_eval.race_entries(
             [other], seeds, track_cfg=track_cfg, mode=mode, laps=laps, actor=other_actor,
             actor_params=other_params, driver_env=other_meta["env"], pit_net=other_net, pit_params=other_pit,

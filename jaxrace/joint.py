@@ -115,25 +115,6 @@ def macro_gae(rewards, values, decided, terminated, truncated, final_values, las
     return advantages, returns
 
 
-def masked_ppo_loss(log_prob, old_log_prob, advantages, value, old_value, returns, entropy, mask, config):
-    """ppo.ppo_loss over the samples where mask is set (a fixed-shape grid with sparse decisions)."""
-    mask = mask.astype(jnp.float32)
-    count = jnp.maximum(mask.sum(), 1.0)
-    mean = lambda x: jnp.sum(x * mask) / count  # noqa: E731
-    if config.normalize_advantages:
-        centre = mean(advantages)
-        advantages = (advantages - centre) / (jnp.sqrt(mean(jnp.square(advantages - centre))) + 1e-8)
-    log_ratio = log_prob - old_log_prob
-    ratio = jnp.exp(log_ratio)
-    clipped = jnp.clip(ratio, 1.0 - config.clip_eps, 1.0 + config.clip_eps)
-    policy_loss = -mean(jnp.minimum(ratio * advantages, clipped * advantages))
-    value_loss = 0.5 * mean(jnp.square(value - returns))
-    entropy = mean(entropy)
-    total = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
-    return total, {"pit_loss": total, "pit_policy_loss": policy_loss, "pit_value_loss": value_loss,
-                   "pit_entropy": entropy, "pit_approx_kl": mean((ratio - 1.0) - log_ratio)}
-
-
 class JointTrainer(DriverTrainer):
     def __init__(self, config: JointConfig):
         super().__init__(config.driver)
@@ -225,11 +206,11 @@ class JointTrainer(DriverTrainer):
         def loss_fn(p):
             logits, value = self.pit_net.apply(p, stream["pit_obs"])
             dist = categorical(logits)
-            loss, metrics = masked_ppo_loss(dist.log_prob(stream["pit_action"]), stream["pit_log_prob"],
-                                            advantages, value, stream["pit_value"], returns, dist.entropy(),
-                                            mask, cfg.pit_ppo)
-            critic_only = cfg.pit_ppo.vf_coef * metrics["pit_value_loss"]
-            return jnp.where(policy_on, loss, critic_only), metrics
+            loss, metrics = ppo.ppo_loss(dist.log_prob(stream["pit_action"]), stream["pit_log_prob"], advantages,
+                                         value, stream["pit_value"], returns, dist.entropy(), cfg.pit_ppo,
+                                         mask=mask)
+            critic_only = cfg.pit_ppo.vf_coef * metrics["value_loss"]
+            return jnp.where(policy_on, loss, critic_only), {f"pit_{k}": v for k, v in metrics.items()}
 
         grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
         any_decision = jnp.any(mask)

@@ -46,13 +46,9 @@ def _mean(values) -> float:
 
 
 def _stem(path: str | None, flag: str) -> Path | None:
-    if not path:
-        return None
-    stem = Path(path)
-    stem = stem.with_suffix("") if stem.suffix in (".npz", ".json") else stem
-    if not stem.with_suffix(".npz").is_file():
-        raise UsageError(f"{flag}: no file {stem.with_suffix('.npz')}")
-    return stem
+    from jaxrace.race_cli import export_stem
+
+    return export_stem(path, flag) if path else None
 
 
 def run_train_joint(args) -> dict:

@@ -119,6 +119,13 @@ class Critic(nn.Module):
         return nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(x)[..., 0]
 
 
+def box_state_input(pending, box, width: int):
+    """(..., width) the driver's extra input (width 1, or 0 for an actor without it): 1 where a stop is
+    pending or called with this action (box > 0.5; None = no call now)."""
+    called = pending if box is None else pending | (box > 0.5)
+    return called.astype(jnp.float32)[..., None][..., :width]
+
+
 def to_env_action(a, box=None):
     """(…, 3) squashed actions -> (…, 4) env actions [steer, throttle, brake, box]."""
     steer = a[..., 0]

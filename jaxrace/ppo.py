@@ -112,27 +112,36 @@ def ppo_loss(
     entropy: jax.Array,
     config: PPOConfig,
     axis_name: str | None = None,
+    mask: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Clipped surrogate + value loss + entropy bonus, all means over the given samples.
 
     axis_name: the samples are this device's equal share of a minibatch split over a mapped axis; the
-    advantages are then normalised with the whole minibatch's mean and std."""
+    advantages are then normalised with the whole minibatch's mean and std.
+    mask: only the samples where it is set count (a fixed-shape grid with sparse samples, e.g. the
+    strategist's calls on the driver's step grid)."""
+    if mask is not None:
+        mask = mask.astype(jnp.float32)
+
+    def mean(x):
+        return x.mean() if mask is None else jnp.sum(x * mask) / jnp.maximum(mask.sum(), 1.0)
+
     if config.normalize_advantages:
-        advantages = standardize(advantages, axis_name)
+        advantages = standardize(advantages, axis_name, mask)
     log_ratio = log_prob - old_log_prob
     ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(
         ratio * advantages, jnp.clip(ratio, 1.0 - config.clip_eps, 1.0 + config.clip_eps) * advantages
     )
-    policy_loss = -surrogate.mean()
+    policy_loss = -mean(surrogate)
 
     value_error = jnp.square(value - returns)
     if config.clip_value:
         clipped = old_value + jnp.clip(value - old_value, -config.clip_eps, config.clip_eps)
         value_error = jnp.maximum(value_error, jnp.square(clipped - returns))
-    value_loss = 0.5 * value_error.mean()
+    value_loss = 0.5 * mean(value_error)
 
-    entropy = entropy.mean()
+    entropy = mean(entropy)
     total = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
     metrics = {
         "loss": total,
@@ -140,17 +149,21 @@ def ppo_loss(
         "value_loss": value_loss,
         "entropy": entropy,
         # the low-variance estimator of KL(old || new): mean((r - 1) - log r)
-        "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
-        "clip_fraction": jnp.mean(jnp.abs(ratio - 1.0) > config.clip_eps),
+        "approx_kl": mean((ratio - 1.0) - log_ratio),
+        "clip_fraction": mean((jnp.abs(ratio - 1.0) > config.clip_eps).astype(jnp.float32)),
     }
     return total, metrics
 
 
-def standardize(advantages: jax.Array, axis_name: str | None = None) -> jax.Array:
-    """Zero mean, unit std; with axis_name, over the samples of every device (two all-reduces)."""
-    mean = _axis_mean(advantages.mean(), axis_name)
-    std = jnp.sqrt(_axis_mean(jnp.mean(jnp.square(advantages - mean)), axis_name))
-    return (advantages - mean) / (std + 1e-8)
+def standardize(advantages: jax.Array, axis_name: str | None = None, mask: jax.Array | None = None) -> jax.Array:
+    """Zero mean, unit std; with axis_name, over the samples of every device (two all-reduces); with mask,
+    over the samples where it is set."""
+    def mean(x):
+        return x.mean() if mask is None else jnp.sum(x * mask) / jnp.maximum(mask.sum(), 1.0)
+
+    centre = _axis_mean(mean(advantages), axis_name)
+    std = jnp.sqrt(_axis_mean(mean(jnp.square(advantages - centre)), axis_name))
+    return (advantages - centre) / (std + 1e-8)
 
 
 def _axis_mean(x, axis_name):
@@ -222,13 +235,9 @@ def update(
     block_size = num_envs // local_blocks
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
-    def split(leaf, permutation):
-        leaf = jnp.take(leaf, permutation, axis=1)
-        leaf = leaf.reshape(leaf.shape[0], num_minibatches, envs_per_minibatch, *leaf.shape[2:])
-        return jnp.swapaxes(leaf, 0, 1)  # (M, T, B/M, ...)
-
-    def split_stratified(leaf, permutations):
-        # (T, B) -> (T, K, B/K): shuffle inside each block, then minibatch m = slice m of every block
+    def split(leaf, permutations):
+        # (T, B) -> (T, K, B/K): shuffle inside each block, then minibatch m = slice m of every block (one
+        # block: a plain shuffle of the env axis cut into M)
         t, rest = leaf.shape[0], leaf.shape[2:]
         leaf = leaf.reshape(t, local_blocks, block_size, *rest)
         leaf = jax.vmap(lambda part, perm: jnp.take(part, perm, axis=1), in_axes=(1, 0), out_axes=1)(
@@ -246,16 +255,13 @@ def update(
         return state.apply_gradients(grads=grads), metrics
 
     def epoch(state, epoch_key):
-        if blocks == 1:
-            permutation = jax.random.permutation(epoch_key, num_envs)
-            minibatches = jax.tree_util.tree_map(lambda leaf: split(leaf, permutation), batch)
-        else:  # block k is shuffled by key k of the epoch, whichever device holds it
-            block_keys = jax.random.split(epoch_key, blocks)
-            if shards > 1:
-                block_keys = jax.lax.dynamic_slice_in_dim(
-                    block_keys, jax.lax.axis_index(axis_name) * local_blocks, local_blocks)
-            permutations = jax.vmap(lambda k: jax.random.permutation(k, block_size))(block_keys)
-            minibatches = jax.tree_util.tree_map(lambda leaf: split_stratified(leaf, permutations), batch)
+        # block k is shuffled by key k of the epoch, whichever device holds it (one block: the epoch's key)
+        block_keys = epoch_key[None] if blocks == 1 else jax.random.split(epoch_key, blocks)
+        if shards > 1:
+            block_keys = jax.lax.dynamic_slice_in_dim(
+                block_keys, jax.lax.axis_index(axis_name) * local_blocks, local_blocks)
+        permutations = jax.vmap(lambda k: jax.random.permutation(k, block_size))(block_keys)
+        minibatches = jax.tree_util.tree_map(lambda leaf: split(leaf, permutations), batch)
         return jax.lax.scan(minibatch_step, state, minibatches)
 
     train_state, metrics = jax.lax.scan(epoch, train_state, jax.random.split(key, config.num_epochs))

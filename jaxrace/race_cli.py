@@ -28,7 +28,8 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def _stem(text: str, flag: str) -> Path:
+def export_stem(text: str, flag: str) -> Path:
+    """The stem of an export named as STEM, STEM.npz or STEM.json; both files must exist."""
     path = Path(text)
     stem = path.with_suffix("") if path.suffix in (".npz", ".json") else path
     if not stem.with_suffix(".npz").is_file():
@@ -47,7 +48,7 @@ def run_race(args) -> dict:
                                                       ("1000" if hierarchical else "1000-1019"))
     seeds = parse_seeds(text)
     laps = args.laps if args.laps is not None else (10 if hierarchical else 3)
-    driver = _stem(args.driver, "--driver")
+    driver = export_stem(args.driver, "--driver")
     if args.cars != 1 and not hierarchical:
         raise UsageError("--cars needs --pit (a multi-car race is a hierarchical race)")
     if not 1 <= args.cars <= 4:
@@ -63,7 +64,7 @@ def run_race(args) -> dict:
         return race_seeds(driver, seeds, laps=laps, quiet=args.json)
     from jaxrace import hierarchy_cli
 
-    return hierarchy_cli.race_report(args, driver, _stem(args.pit, "--pit"), seeds, laps)
+    return hierarchy_cli.race_report(args, driver, export_stem(args.pit, "--pit"), seeds, laps)
 
 
 def load_driver(stem: Path):

@@ -28,7 +28,7 @@ from flax.training.train_state import TrainState
 
 from jaxrace import ppo
 from jaxrace.distributions import squashed_gaussian
-from jaxrace.networks import Critic, DriverActor, ResetLSTM, from_env_action, to_env_action
+from jaxrace.networks import Critic, DriverActor, ResetLSTM, box_state_input, from_env_action, to_env_action
 from jaxrace.sim import expert
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
@@ -186,12 +186,7 @@ class DriverTrainer:
     # ----------------------------------------------------------------------------------------- rollout
     def _extra(self, env_state, box):
         """(B, E) the actor's extra inputs: the box state (pending, or called with this action)."""
-        if not self.config.box_input:
-            return jnp.zeros((env_state.race.box_pending.shape[0], 0))
-        called = env_state.race.box_pending[:, 0]
-        if box is not None:
-            called = called | (box > 0.5)
-        return called.astype(jnp.float32)[:, None]
+        return box_state_input(env_state.race.box_pending[:, 0], box, 1 if self.config.box_input else 0)
 
     def _rollout(self, runner: Runner, env_params, profiles, beta, imitation: bool, strategist=None):
         """num_steps decisions in every env. beta = probability that an env executes the expert's action.

@@ -62,14 +62,16 @@ def test_widen_inputs_keeps_the_function_and_refuses_other_shapes():
 
 def test_masked_loss_ignores_steps_without_a_call():
     config = ppo.PPOConfig()
-    mask = jnp.asarray([1.0, 0.0, 1.0])
+    mask = jnp.asarray([True, False, True])
     base = dict(log_prob=jnp.asarray([-0.5, 9.0, -0.7]), old_log_prob=jnp.asarray([-0.6, -9.0, -0.7]),
                 advantages=jnp.asarray([1.0, 50.0, -1.0]), value=jnp.asarray([0.2, 9.0, 0.1]),
                 old_value=jnp.zeros(3), returns=jnp.asarray([1.0, -9.0, 0.0]), entropy=jnp.asarray([0.6, 0.0, 0.6]))
-    loss, _ = joint.masked_ppo_loss(**base, mask=mask, config=config)
+    loss, metrics = ppo.ppo_loss(**base, config=config, mask=mask)
     kept = {k: v[jnp.asarray([0, 2])] for k, v in base.items()}
-    reference, _ = ppo.ppo_loss(**kept, config=config)
+    reference, expected = ppo.ppo_loss(**kept, config=config)
     np.testing.assert_allclose(loss, reference, rtol=1e-5)
+    for name in expected:
+        np.testing.assert_allclose(metrics[name], expected[name], rtol=1e-5, atol=1e-7, err_msg=name)
 
 
 def test_config_checks():
@@ -124,6 +126,7 @@ def test_train_joint_cli_warm_starts_exports_and_races(tmp_path, capsys):
     race = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     names = [e["name"] for e in race["entries"]]
     assert names[0] == "learned driver + learned strategist" and names[-1].startswith("versus")
-    assert race["vs_hierarchical"][names[-1]]["tracks"] in (0, 1)
+    versus = race["entries"][-1]["races"][0]
+    assert versus["laps_done"] > 0 and race["vs_hierarchical"][names[-1]]["dnf_b"] == race["entries"][-1]["dnf"]
     assert cli.main(["race", "--driver", str(out / "driver.npz"), "--pit", str(out / "pit.npz"),
                      "--versus", "only-one.npz"]) == 2
