@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jaxrace.encoders import ENCODERS
+from jaxrace.learn.encoders import ENCODERS
 
 
 class WithLSTM(nn.Module):

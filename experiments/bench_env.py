@@ -16,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from jaxrace.bench import run_env_bench
 from jaxrace.cli import build_parser
+from jaxrace.cli.bench import run_env_bench
 
 
 def main(argv=None):

@@ -24,7 +24,8 @@ def main() -> None:
 
     import jax
 
-    from jaxrace import joint, train
+    from jaxrace.learn import driver as train
+    from jaxrace.learn import joint
 
     config = joint.JointConfig()
     config = dataclasses.replace(config, driver=dataclasses.replace(config.driver,

@@ -28,8 +28,8 @@ def main() -> None:
     import jax
     import numpy as np
 
-    from jaxrace import train
-    from jaxrace.driver_cli import driver_preset
+    from jaxrace.learn import driver as train
+    from jaxrace.learn.presets import driver_preset
 
     config = driver_preset(args.preset)
     trainer = train.make_trainer(config)

@@ -17,8 +17,8 @@ import json
 import sys
 import time
 
-from jaxrace import pit_train
-from jaxrace.train_cli import train_and_compare
+from jaxrace.learn import pit as pit_train
+from jaxrace.pipeline.pit import train_and_compare
 
 
 def sb3_steps_per_s(timesteps: int = 4096) -> float | None:
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
         runs.append(("paper", "race_time"))
     rows = []
     for preset, reward in runs:
-        report, _ = train_and_compare(pit_train.preset(preset, reward), seeds=args.seeds, progress=False)
+        report, _ = train_and_compare(pit_train.preset(preset, reward), seeds=args.seeds)
         report.update({"preset": preset, "reward": reward})
         rows.append(report)
         print(f"  done {preset}/{reward} in {report['wall_s']:.1f} s", file=sys.stderr)

@@ -21,8 +21,9 @@ import sys
 CHILD = r"""
 import json, statistics, sys, time
 import jax
-from jaxrace import pit_train, strategy
-from jaxrace.sweep import seed_keys, seed_mesh
+from jaxrace.learn import pit as pit_train
+from jaxrace.sim import strategy
+from jaxrace.learn.distributed import seed_keys, seed_mesh
 seeds, updates, repeats, devices = (int(a) for a in sys.argv[1:5])
 mode, norm, minibatches = sys.argv[5], sys.argv[6], int(sys.argv[7])
 config = pit_train.preset("fast")

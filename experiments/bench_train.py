@@ -26,8 +26,9 @@ def worker(spec: dict) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxrace import ppo, train
-    from jaxrace.driver_cli import driver_preset
+    from jaxrace.learn import driver as train
+    from jaxrace.learn import ppo
+    from jaxrace.learn.presets import driver_preset
 
     config = driver_preset(spec["preset"])
     trainer = train.make_trainer(config)

@@ -1,4 +1,4 @@
-"""`jaxrace play`: drive the car yourself with the keyboard, on the track `jaxrace race --seed S` uses.
+"""Human play: drive the car yourself with the keyboard, on the track `jaxrace race --seed S` uses.
 
 The window shows the frame the agent sees (same renderer, same HUD strip at the bottom), rendered at
 `frame_size` pixels (192 by default, with a 96 m view) and scaled up by an integer `scale` (window =
@@ -10,28 +10,23 @@ ENTER asks for a pit stop this lap (it latches until served in the pit section, 
 closing the window quits. Each window frame advances `steps_per_frame` physics steps of dt = 0.02 s (2 -> 25
 frames per second of real time, kept to real time by pygame's clock).
 
-Every completed lap is a row of the CSV (rewritten atomically, temp file + rename, after each lap and when the
-race ends however it ends):
-
-    seed,lap,lap_time_s,fuel,tire,pitted,race_time_s
-
-fuel and tire are the levels at the line (0..1), pitted is 1 when a stop was served during that lap, race_time_s
-the race clock at the line (pit time included, as in the lap time). `read_laps_csv` reads it back (for
-`jaxrace race --human laps.csv`).
+Every completed lap is a row of the lap CSV (jaxrace.io.laps_csv), rewritten atomically after each lap and when
+the race ends however it ends; `jaxrace race --human laps.csv` reads it back.
 
 pygame is the `play` extra and is imported only here, when a race starts; jax too, so bad flags are reported
-before anything opens or compiles.
+before anything opens or compiles. The command's flags are checked in jaxrace.cli.play.
 """
 
 from __future__ import annotations
 
-import csv
 import functools
 import math
 import os
 from pathlib import Path
 
-CSV_COLUMNS = ("seed", "lap", "lap_time_s", "fuel", "tire", "pitted", "race_time_s")
+from jaxrace.errors import DisplayError
+from jaxrace.io.laps_csv import write_laps_csv
+
 DEFAULT_FRAME_SIZE = 192  # rendered pixels per side (the driver trains on 64; a person needs more)
 DEFAULT_SCALE = 3  # window = frame_size * scale pixels per side (576 px)
 DEFAULT_VIEW_METRES = 96.0  # as the render GIFs: a person sees the corners coming
@@ -40,146 +35,6 @@ STEPS_PER_FRAME = 2  # physics steps per window frame: 25 fps at dt = 0.02 s
 STEER_RATE = 6.0  # steering units per second the keys move the wheel (0 -> full lock in 1/6 s)
 NO_TIME_LIMIT = 1_000_000_000  # env max_steps for play: only the flag, a crash, a stall or the player ends it
 INSTALL_HINT = "pygame is not installed: pip install -e '.[play]'"
-
-
-# ---------------------------------------------------------------------------------------------------------
-# The CLI face
-
-
-def run_play(args) -> dict:
-    """`jaxrace play`: check the flags, then race (see module docstring). Returns the summary of `play`."""
-    from jaxrace.cli import UsageError
-
-    seed, laps, scale = int(args.seed), int(args.laps), int(args.scale)
-    max_seconds = getattr(args, "max_seconds", None)
-    if seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {seed}")
-    if laps < 1:
-        raise UsageError(f"--laps must be >= 1, got {laps}")
-    if not 1 <= scale <= 16:
-        raise UsageError(f"--scale must be an integer from 1 to 16, got {scale}")
-    if max_seconds is not None and not (math.isfinite(max_seconds) and max_seconds > 0):
-        raise UsageError(f"--max-seconds must be > 0, got {max_seconds}")
-    out = check_out_path(args.out, force=bool(getattr(args, "force", False)))
-    try:
-        _import_pygame()
-    except ImportError:
-        raise UsageError(INSTALL_HINT) from None
-    result = play(seed, laps, max_seconds=max_seconds, out=out, scale=scale)
-    if not getattr(args, "json", False):
-        print(summary_line(result))
-    return result
-
-
-def check_out_path(out, force: bool = False) -> Path:
-    """The CSV path, or UsageError: it exists without force, is a folder, or its folder is missing/read-only."""
-    from jaxrace.cli import UsageError
-
-    path = Path(out)
-    if path.suffix.lower() != ".csv":
-        raise UsageError(f"--out must be a .csv file, got {str(out)!r}")
-    if path.is_dir():
-        raise UsageError(f"--out {str(out)!r} is a folder")
-    if path.exists() and not force:
-        raise UsageError(f"{str(out)!r} exists; pass --force to overwrite it")
-    parent = path.parent
-    if not parent.is_dir():
-        raise UsageError(f"folder {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise UsageError(f"cannot write {str(out)!r} (no permission)")
-    return path
-
-
-def summary_line(result: dict) -> str:
-    times = result["lap_times_s"]
-    best = f", best lap {_clock(min(times))}" if times else ""
-    return (f"play: seed {result['seed']}, {result['laps_completed']}/{result['laps']} laps{best}, "
-            f"race {_clock(result['race_time_s'])} ({result['ended']}), {result['pit_stops']} stops "
-            f"-> {result['csv']}")
-
-
-# ---------------------------------------------------------------------------------------------------------
-# The lap file
-
-
-def write_laps_csv(path, seed: int, rows: list[dict]) -> None:
-    """Write the lap rows atomically: a temp file beside `path`, then rename over it."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
-        for r in rows:
-            w.writerow([int(seed), int(r["lap"]), f"{r['lap_time_s']:.4f}", f"{r['fuel']:.5f}", f"{r['tire']:.5f}",
-                        int(bool(r["pitted"])), f"{r['race_time_s']:.4f}"])
-    os.replace(tmp, path)
-
-
-def read_laps_csv(path) -> dict:
-    """{"seed": int, "laps": [{"lap", "lap_time_s", "fuel", "tire", "pitted" (bool), "race_time_s"}, ...]}.
-
-    ValueError (one line naming the file) for anything that is not a lap file of one human race: unreadable,
-    empty, no laps, missing columns, a value that is not a number (or not a whole number for seed, lap and
-    pitted), mixed seeds, laps not counting up from 1, negative times, fuel or tire outside 0..1.
-    """
-    name = str(path)
-    try:
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            header = reader.fieldnames
-            rows = list(reader)
-    except (OSError, UnicodeDecodeError, csv.Error) as err:
-        raise ValueError(f"{name}: cannot read it as CSV ({err})") from None
-    if not header:
-        raise ValueError(f"{name}: empty file (expected the header {','.join(CSV_COLUMNS)})")
-    header = [h.strip() for h in header]
-    missing = [c for c in CSV_COLUMNS if c not in header]
-    if missing:
-        raise ValueError(f"{name}: missing column(s) {', '.join(missing)} (expected {','.join(CSV_COLUMNS)})")
-    if not rows:
-        raise ValueError(f"{name}: no laps (only the header)")
-
-    def number(row, line, column, whole=False):
-        text = (row.get(column) or "").strip()
-        try:
-            value = float(text)
-        except ValueError:
-            raise ValueError(f"{name} line {line}: {column} is not a number ({text!r})") from None
-        if not math.isfinite(value):
-            raise ValueError(f"{name} line {line}: {column} is not finite ({text!r})")
-        if whole:
-            if value != int(value):
-                raise ValueError(f"{name} line {line}: {column} must be a whole number ({text!r})")
-            return int(value)
-        return value
-
-    seeds, laps = set(), []
-    for line, row in enumerate((dict(zip(header, r.values())) for r in rows), start=2):
-        if None in row.values() or len(row) < len(header):
-            raise ValueError(f"{name} line {line}: too few fields")
-        seeds.add(number(row, line, "seed", whole=True))
-        lap = {
-            "lap": number(row, line, "lap", whole=True),
-            "lap_time_s": number(row, line, "lap_time_s"),
-            "fuel": number(row, line, "fuel"),
-            "tire": number(row, line, "tire"),
-            "pitted": number(row, line, "pitted", whole=True),
-            "race_time_s": number(row, line, "race_time_s"),
-        }
-        if lap["lap"] != len(laps) + 1:
-            raise ValueError(f"{name} line {line}: lap {lap['lap']}, expected {len(laps) + 1} (laps count up from 1)")
-        if lap["pitted"] not in (0, 1):
-            raise ValueError(f"{name} line {line}: pitted must be 0 or 1, got {lap['pitted']}")
-        if not lap["lap_time_s"] > 0 or lap["race_time_s"] < lap["lap_time_s"] - 1e-3:
-            raise ValueError(f"{name} line {line}: lap_time_s must be > 0 and at most race_time_s")
-        for key in ("fuel", "tire"):
-            if not 0.0 <= lap[key] <= 1.0:
-                raise ValueError(f"{name} line {line}: {key} must be in 0..1, got {lap[key]}")
-        lap["pitted"] = bool(lap["pitted"])
-        laps.append(lap)
-    if len(seeds) > 1:
-        raise ValueError(f"{name}: laps from several track seeds {sorted(seeds)} (one race per file)")
-    return {"seed": seeds.pop(), "laps": laps}
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -204,7 +59,7 @@ def key_action(pressed, steer: float, frame_dt: float, rate: float = STEER_RATE)
     return steer, throttle, brake
 
 
-def _import_pygame():
+def import_pygame():
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     import pygame
 
@@ -221,7 +76,7 @@ def _programs(config, steps_per_frame: int, autopilot):
     import jax
     import jax.numpy as jnp
 
-    from jaxrace.evaluate import held_out_track
+    from jaxrace.race.evaluate import held_out_track
     from jaxrace.sim.env import RaceEnv
 
     env = RaceEnv(config)
@@ -293,7 +148,7 @@ def play(seed: int, laps: int, *, keys=None, events=None, max_seconds: float | N
     pit_stops, box_pending (a stop requested and not yet served at the end), ended ("flag", "crash", "stall",
     "quit", "time" or "limit").
     """
-    pygame = _import_pygame()
+    pygame = import_pygame()
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -322,9 +177,7 @@ def play(seed: int, laps: int, *, keys=None, events=None, max_seconds: float | N
         try:
             screen = pygame.display.set_mode((side, side))
         except pygame.error as err:
-            from jaxrace.cli import UsageError
-
-            raise UsageError(f"cannot open a window ({err}); a display is needed to play") from None
+            raise DisplayError(f"cannot open a window ({err}); a display is needed to play") from None
         pygame.display.set_caption(f"jaxrace play - seed {seed} - arrows drive, Enter: box this lap, Esc: quit")
         font = pygame.font.Font(None, max(14, side // 26))
         big = pygame.font.Font(None, max(20, side // 10))

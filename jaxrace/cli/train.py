@@ -1,0 +1,235 @@
+"""`jaxrace train driver|pit|all|joint`: check the flags, build the config, run the pipeline with the progress
+callbacks (bar, metrics.jsonl, --tensorboard) and Ctrl-C handling, print the summary."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+from jaxrace.cli.args import UsageError, check_out_dir, export_stem, parse_seeds
+from jaxrace.errors import ResumeError  # the library's message names the file; the face adds the flag
+
+LAYERS = ("driver", "pit", "all", "joint")
+PIT_PRESETS = ("fast", "paper")
+DRIVER_POSTFIX = {"phase": ("phase", "s"), "sps": ("decisions_per_s", ".0f"), "ret": ("episode_return", ".1f"),
+                  "laps": ("laps", ".0f"), "lap_s": ("lap_time", ".1f"), "crash": ("crash_rate", ".2f")}
+JOINT_POSTFIX = {"sps": ("decisions_per_s", ".0f"), "lap_s": ("lap_time", ".1f"), "calls": ("pit_decisions_sum", ".0f"),
+                 "stops": ("pit_stops_sum", ".0f"), "crash": ("crash_rate", ".2f")}
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
+def _seed_list(text: str) -> list[int]:
+    return parse_seeds(text) if text.strip() else []
+
+
+def _figures():
+    from jaxrace.cli.args import figures
+
+    return figures()
+
+
+def callbacks_for(args, layer: str, folder: Path) -> list:
+    """The face's callbacks of one training phase: the bar, metrics.jsonl (driver and joint), TensorBoard."""
+    from jaxrace.cli.progress import MetricsFile, ProgressBar, TensorBoard
+
+    quiet = args.json
+    if layer == "pit":
+        seeds = 8 if args.layer == "all" else args.seeds
+        callbacks = [ProgressBar(f"train pit ({seeds} seeds)", {"t_total": ("t_total", ".2f")}, disable=quiet,
+                                 leave=False)]
+    else:
+        callbacks = [MetricsFile(folder / "metrics.jsonl"),
+                     ProgressBar(f"train {layer}", DRIVER_POSTFIX if layer == "driver" else JOINT_POSTFIX,
+                                 disable=quiet)]
+    if getattr(args, "tensorboard", None):
+        callbacks.append(TensorBoard(Path(args.tensorboard) / layer, prefix=f"{layer}/"))
+    return callbacks
+
+
+def run_train(args) -> dict:
+    if args.layer not in LAYERS:
+        raise UsageError(f"layer must be one of {LAYERS}, got {args.layer!r}")
+    if getattr(args, "tensorboard", None):
+        check_out_dir(args.tensorboard, "--tensorboard")
+        try:
+            import tensorboardX  # noqa: F401
+        except ImportError:
+            raise UsageError("--tensorboard needs tensorboardX: pip install -e '.[tensorboard]'") from None
+    if args.layer == "joint":
+        args.out = args.out or "runs/joint"
+        check_out_dir(args.out)
+        return _train_joint(args)
+    if args.layer in ("driver", "all"):
+        if args.out is None:
+            args.out = "runs/driver" if args.layer == "driver" else "runs/default"
+        check_out_dir(args.out)
+        args.preset = args.preset or "default"
+        args.eval_seeds = _seed_list(args.eval_seeds)
+        args.validation_seeds = _seed_list(args.validation_seeds) or [2000]
+        return _train_driver(args) if args.layer == "driver" else _train_all(args)
+    return _train_pit(args)
+
+
+# ------------------------------------------------------------------------------------------------ driver
+def _driver_config(args):
+    from jaxrace.learn.presets import driver_preset
+
+    config = driver_preset(args.preset)
+    overrides = {k: v for k, v in (("num_updates", args.updates), ("imitation_updates", args.imitation_updates),
+                                   ("num_envs", args.envs), ("box_request_rate", args.box_rate)) if v is not None}
+    try:
+        return dataclasses.replace(config, **overrides)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def _driver_options(args) -> dict:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a directory")
+    resume = getattr(args, "resume", False)
+    if not args.force and not resume and (out / "driver.npz").exists():
+        raise UsageError(f"{out / 'driver.npz'} already exists (pass --force to replace it)")
+    init_from = None
+    if args.init_from:
+        init_from = Path(args.init_from)
+        init_from = init_from.with_suffix("") if init_from.suffix in (".npz", ".json") else init_from
+        if not init_from.with_suffix(".npz").is_file():
+            raise UsageError(f"--init-from: no file {init_from.with_suffix('.npz')}")
+    if resume and not (out / "resume.npz").is_file():
+        raise UsageError(f"--resume: no {out / 'resume.npz'} (nothing to resume; start without --resume)")
+    return {"devices": args.devices, "eval_seeds": args.eval_seeds, "validation_seeds": args.validation_seeds,
+            "init_from": init_from, "resume": resume}
+
+
+def _train_driver(args) -> dict:
+    from jaxrace.cli.progress import StopOnCtrlC
+    from jaxrace.pipeline.driver import train_driver
+
+    config, options = _driver_config(args), _driver_options(args)
+    with StopOnCtrlC() as stop:
+        try:
+            report = train_driver(config, Path(args.out), seed=args.seed, should_stop=stop.asked, figures=_figures(),
+                                  callbacks=callbacks_for(args, "driver", Path(args.out)), **options)
+        except ResumeError as err:
+            raise UsageError(f"--resume: {err}") from None
+    if not args.json:
+        _print_driver(report)
+    return report
+
+
+def _print_driver(report: dict) -> None:
+    selection = report.get("selection")
+    if selection:
+        print(f"validation tracks {selection['validation_seeds']} (10 laps, one stop): {selection['scores']}; "
+              f"driver.npz = {selection['chosen']}", file=sys.stderr)
+    if report.get("race"):
+        from jaxrace.cli.race import print_summary
+
+        print_summary(report["race"], 3)
+
+
+# ------------------------------------------------------------------------------------------------ all
+def _train_all(args) -> dict:
+    from jaxrace.cli.progress import StopOnCtrlC
+    from jaxrace.pipeline.train_all import train_all
+
+    out = Path(args.out)
+    reuse = getattr(args, "reuse_driver", False)
+    if reuse and (not (out / "train.json").is_file() or not (out / "driver.npz").is_file()):
+        raise UsageError(f"--reuse-driver: no trained driver in {out} (driver.npz + train.json)")
+    config = _driver_config(args)
+    options = None if reuse else _driver_options(args)
+    with StopOnCtrlC() as stop:
+        try:
+            report = train_all(config, out, seed=args.seed, reuse_driver=reuse, driver_options=options,
+                               joint_preset_name="tiny" if args.preset == "tiny" else "default",
+                               callbacks_for=lambda layer, folder: callbacks_for(args, layer, folder),
+                               should_stop=stop.asked, figures=_figures(), say=_say)
+        except ResumeError as err:
+            raise UsageError(f"--resume: {err}") from None
+    if not args.json:
+        if not reuse:
+            _print_driver(report["driver"])
+        _print_table(report["pit"])
+        print((out / "report.md").read_text())
+    return report
+
+
+# ------------------------------------------------------------------------------------------------ joint
+def _train_joint(args) -> dict:
+    from jaxrace.cli.progress import StopOnCtrlC
+    from jaxrace.learn.presets import joint_preset
+    from jaxrace.pipeline.joint import train_joint
+
+    out = Path(args.out)
+    resume = getattr(args, "resume", False)
+    if not args.force and not resume and (out / "driver.npz").exists():
+        raise UsageError(f"{out / 'driver.npz'} already exists (pass --force to replace it)")
+    preset = args.preset or "default"
+    config = joint_preset(preset)
+    driver_overrides = {k: v for k, v in (("num_updates", args.updates), ("num_envs", args.envs)) if v is not None}
+    try:
+        config = dataclasses.replace(config, driver=dataclasses.replace(config.driver, **driver_overrides))
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    if config.driver.num_updates < 1:
+        raise UsageError("--updates must be >= 1 for joint training")
+    driver_stem = export_stem(args.driver, "--driver") if args.driver else None
+    pit_stem = export_stem(args.pit, "--pit") if args.pit else None
+    if resume and not (out / "resume.npz").is_file():
+        raise UsageError(f"--resume: no {out / 'resume.npz'} (nothing to resume; start without --resume)")
+    with StopOnCtrlC() as stop:
+        try:
+            report = train_joint(config, out, seed=args.seed, driver_stem=driver_stem, pit_stem=pit_stem, preset=preset,
+                                 resume=resume, callbacks=callbacks_for(args, "joint", out), should_stop=stop.asked)
+        except ResumeError as err:
+            raise UsageError(f"--resume: {err}") from None
+    if not args.json:
+        print(f"joint: {report['updates']} updates, {report['decisions_per_s']:,.0f} decisions/s "
+              f"(compile {report['compile_s']:.0f} s); {report['strategist_calls']:.0f} strategist calls, "
+              f"{report['pit_stops']:.0f} stops, {report['dnfs']:.0f} DNFs; exports in {out}")
+    return report
+
+
+# ------------------------------------------------------------------------------------------------ pit
+def _train_pit(args) -> dict:
+    args.preset = args.preset or "fast"
+    if args.preset not in PIT_PRESETS:
+        raise UsageError(f"pit --preset must be one of {PIT_PRESETS}, got {args.preset!r}")
+    out_dir = Path(args.out or "runs")
+    check_out_dir(out_dir)
+    npz_path, json_path = out_dir / "pit.npz", out_dir / "pit.json"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"--out {out_dir} exists and is not a directory")
+    if not args.force and (npz_path.exists() or json_path.exists()):
+        raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
+    from jaxrace.learn import pit as pit_train
+    from jaxrace.pipeline.pit import train_pit
+
+    config = pit_train.preset(args.preset, args.reward)
+    if args.updates is not None:
+        if args.updates < 1:
+            raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
+        config = dataclasses.replace(config, num_updates=args.updates)
+    result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
+                       reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
+                       figures=_figures())
+    if not args.json:
+        _print_table(result)
+    return result
+
+
+def _print_table(result: dict) -> None:
+    t = result["t_total"]
+    print(f"pit strategist ({result['preset']} preset, {result['reward']} reward, {result['seeds']} seeds)")
+    for name in ("learned", "dp_optimal", "best_threshold", "seed_rule", "never_pit"):
+        dnf = " (DNF)" if result["dnf"].get(name) is True else ""
+        print(f"  T_total {name:<15} {t[name]:9.2f} s{dnf}")
+    print(f"  gap to DP {100 * result['gap_to_dp']:.3f} %   wall {result['wall_s']:.1f} s "
+          f"(compile {result['compile_s']:.1f} s)   {result['steps_per_s']:,.0f} env steps/s")
+    print(f"  saved {result['out']['params']}")

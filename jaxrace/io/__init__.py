@@ -1,0 +1,1 @@
+"""Files: parameter exports, resumable training states, the atomic write, the lap CSV of a human race."""

@@ -1,0 +1,118 @@
+"""Trained artefacts as the library reads and writes them: driver and strategist exports (network + params +
+metadata) and lap tables, each checked on load (jaxrace.errors names what does not fit)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxrace.errors import ExportError, LapTableError
+from jaxrace.io import export
+from jaxrace.learn.networks import DriverActor, PitMLP, ResetLSTM
+from jaxrace.sim import strategy
+from jaxrace.sim.track import TrackConfig
+
+PIT_OBS_DIMS = (3, 5, 6)  # fuel, tire, laps left; + the lap's fuel and wear; + the last lap time
+
+
+# ---------------------------------------------------------------------------------------------- drivers
+def driver_metadata(config, seed: int) -> dict:
+    """What a driver export records: enough to rebuild its network and the env it was trained in."""
+    return {
+        "layer": "driver",
+        "network": {"class": "DriverActor", "encoder": config.encoder, "hidden": config.hidden,
+                    "extra_inputs": 1 if config.box_input else 0},
+        "env": {"frame_size": config.frame_size, "view_metres": config.view_metres,
+                "action_repeat": config.action_repeat},
+        "config": export.config_to_dict(config),
+        "seed": seed,
+    }
+
+
+def save_driver(stem: Path, actor_params, config, seed: int, **extra):
+    """OUT/STEM.npz + .json of a driver's actor (host copies of the arrays)."""
+    actor_params = jax.tree_util.tree_map(np.asarray, actor_params)
+    return export.save_params(stem, actor_params, {**driver_metadata(config, seed), **extra}, force=True)
+
+
+def load_driver(stem: Path):
+    """(DriverActor, params, metadata) from a driver export."""
+    meta = export.load_metadata(stem)
+    if meta.get("layer") != "driver":
+        raise ExportError(f"{stem}.json is not a driver export (layer {meta.get('layer')!r})")
+    net = meta["network"]
+    extra = int(net.get("extra_inputs", 0))
+    actor = DriverActor(encoder=net["encoder"], hidden=net["hidden"], extra_inputs=extra)
+    size = meta["env"]["frame_size"]
+    template = actor.init(jax.random.PRNGKey(0), ResetLSTM.initial_carry(1, net["hidden"]),
+                          jnp.zeros((1, 1, size, size, 3), jnp.uint8), jnp.zeros((1, 1), bool),
+                          jnp.zeros((1, 1, extra)))
+    params, meta = export.load_params(stem, template=template)
+    return actor, params, meta
+
+
+def saved_track_config(meta: dict) -> TrackConfig:
+    """The TrackConfig a driver was trained on (its metadata), so it races tracks of the same kind."""
+    # JSON turned the config's tuples into lists: back to tuples, so the static config stays hashable
+    saved = meta.get("config", {}).get("track", {})
+    return TrackConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+
+
+# ------------------------------------------------------------------------------------------- strategists
+def pit_metadata(hidden, obs_dim: int, config, **extra) -> dict:
+    """What a strategist export records (every writer of pit.npz goes through here)."""
+    return {
+        "layer": "pit",
+        "network": {"class": "PitMLP", "hidden": list(hidden), "obs_dim": obs_dim, "n_actions": 2,
+                    "activation": "leaky_relu"},
+        "config": export.config_to_dict(config),
+        **extra,
+    }
+
+
+def load_pit(stem: Path):
+    """(PitMLP, params, metadata) from a strategist export."""
+    meta = export.load_metadata(stem)
+    if meta.get("layer") != "pit":
+        raise ExportError(f"{stem}.json is not a strategist export (layer {meta.get('layer')!r})")
+    net = meta["network"]
+    if net.get("obs_dim") not in PIT_OBS_DIMS:
+        raise ExportError(f"{stem}: the race needs a strategist that reads fuel, tire, laps left (obs_dim 3) and "
+                          f"optionally the lap's fuel and wear (5) and the last lap time (6), got obs_dim "
+                          f"{net.get('obs_dim')}")
+    network = PitMLP(hidden=tuple(net["hidden"]))
+    template = network.init(jax.random.PRNGKey(0), jnp.zeros((net["obs_dim"],), jnp.float32))
+    params, meta = export.load_params(stem, template=template)
+    return network, params, meta
+
+
+# ------------------------------------------------------------------------------------------- lap tables
+def load_table(spec: str):
+    """(LapTable, its name): 'expert' (the packaged table measured on the full env), 'synthetic', or the path
+    of a JSON written by `jaxrace calibrate`."""
+    if spec == "expert":
+        return strategy.default_lap_table(), f"expert (packaged {strategy.DEFAULT_TABLE})"
+    if spec == "synthetic":
+        return strategy.synthetic_lap_table(), "synthetic (analytic stand-in)"
+    path = Path(spec)
+    if not path.is_file():
+        raise LapTableError(f"a lap table is 'expert', 'synthetic' or a JSON from `jaxrace calibrate`; no file {path}")
+    try:
+        return strategy.lap_table_from_dict(json.loads(path.read_text())["table"]), str(path)
+    except (ValueError, KeyError, TypeError) as err:  # JSONDecodeError is a ValueError
+        raise LapTableError(f"{path} is not a lap table: {err}") from None
+
+
+def load_physical_table(path: Path):
+    """(LapTable, source, mean lap length in m) of a calibrate JSON measured in physical resource mode."""
+    table, source = load_table(str(path))
+    saved = json.loads(Path(path).read_text())
+    saved_mode = saved.get("resource_mode", "physical")
+    if saved_mode != "physical":
+        raise LapTableError(f"{path} was measured in {saved_mode!r} resource mode; the baselines plan on a "
+                            f"physical-mode table")
+    return table, source, saved.get("lap_length_m")

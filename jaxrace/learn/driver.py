@@ -1,0 +1,466 @@
+"""The driver's trainer: one jitted chunk = K updates of (vmapped env + renderer rollout -> GAE -> recurrent PPO).
+
+    train = make_train(DriverConfig(...))         # a pure train(key): the whole run (vmap it over seeds)
+    runner, metrics = jax.jit(train)(key)
+    trainer = make_trainer(config)                # the pieces the host loop (jaxrace.learn.loop) drives:
+    runner = trainer.init(key)                    #   envs, network, optimiser
+    chunk = trainer.make_chunk(imitation=False)   #   K updates, compiled once
+
+Warm start: the source paper's driver was itself pre-trained. Here the scripted expert (pure pursuit on the
+centreline with a forward-backward speed profile, privileged) labels every visited state, and the pixel
+policy is regressed onto its actions while the executed action is the expert's with probability beta and
+the student's otherwise (DAgger), beta decaying over the imitation updates. PPO then improves on it.
+
+Frames stay uint8 in the rollout buffer. The LSTM carry is reset with the *previous* step's done; GAE uses the
+current done; truncated episodes bootstrap from the critic's value of their real last observation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+from flax.training.train_state import TrainState
+
+from jaxrace.errors import ConfigError
+from jaxrace.learn import ppo
+from jaxrace.learn.distributions import squashed_gaussian
+from jaxrace.learn.networks import Critic, DriverActor, ResetLSTM, box_state_input, from_env_action, to_env_action
+from jaxrace.sim import expert
+from jaxrace.sim.env import EnvConfig, RaceEnv
+from jaxrace.sim.track import TrackConfig
+from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Static settings of a driver training run (hashable)."""
+
+    num_envs: int = 32
+    num_steps: int = 64  # decisions per env per update
+    action_repeat: int = 4  # physics steps per decision
+    num_updates: int = 300  # PPO updates
+    updates_per_chunk: int = 10
+    imitation_updates: int = 1500  # warm-start updates (0 = none)
+    imitation_lr: float = 3e-4
+    dagger_fraction: float = 0.2  # beta (P[execute the expert's action]) falls 1 -> 0 over this share of imitation
+    teacher_pace: float = 0.95  # the expert labels at this share of its target speed: a margin for the student
+    teacher_pedal_band: float = 5.0  # m/s; smoother pedal labels than the expert's default 2.0
+    post_imitation_log_std: float = -3.0  # PPO's starting exploration noise (pre-tanh std ~0.05)
+    critic_warmup_updates: int = 5  # PPO updates that fit only the critic
+    # During PPO, a behaviour-cloning term keeps the policy near the expert's labels (as DAPG does): weight
+    # bc_coef, decaying linearly to bc_floor over the PPO updates. Without it the warm-started policy's
+    # first noisy rollouts crash, and PPO forgets the driving before it has learned from the crashes.
+    bc_coef: float = 2.0
+    bc_floor: float = 0.5
+    encoder: str = "patch"
+    hidden: int = 256
+    frame_size: int = 64
+    view_metres: float = 80.0
+    num_laps: int = 2  # per training episode
+    max_decisions: int = 800  # per training episode (truncation)
+    track_pool: int = 256
+    # training episodes start at levels drawn from these ranges (None: full and fresh), so the driver learns to
+    # drive a worn set and a light tank too, as the strategist will leave it
+    start_fuel: tuple | None = (0.3, 1.0)
+    start_tire: tuple | None = (0.05, 1.0)
+    crash_cost: float = 50.0  # the training env's one-off crash penalty (EnvParams.race.crash_cost)
+    # Box requests during training, so the driver learns the pit lane as the strategist will send it there:
+    # the probability that a decision inside the approach (decision point to pit entry) asks for a stop; the
+    # request latches in the env, the expert's labels slow for the lane. ~0.02 boxes ~40 % of laps.
+    box_request_rate: float = 0.02
+    # The actor also reads the box state as a number (1 = a stop is called and not yet served), beside the
+    # frame's HUD: the strategist's decision as an explicit input (joint training, jaxrace.learn.joint)
+    box_input: bool = False
+    # The 15 s of a stop count against the driver's reward (time_cost per second of race clock). With a
+    # strategist deciding the stops, the driver is not to blame for them: joint training turns this off.
+    pit_time_in_reward: bool = True
+    track_seed: int = 0
+    track: TrackConfig = field(default_factory=TrackConfig)
+    ppo: ppo.PPOConfig = field(
+        default_factory=lambda: ppo.PPOConfig(
+            learning_rate=3e-5, anneal_lr=False, num_epochs=2, num_minibatches=4, ent_coef=0.0, gamma=0.99
+        )
+    )
+
+    def __post_init__(self):
+        for name in ("num_envs", "num_steps", "action_repeat", "updates_per_chunk", "hidden", "track_pool",
+                     "num_laps", "max_decisions"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ConfigError(f"DriverConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("num_updates", "imitation_updates"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ConfigError(f"DriverConfig.{name} must be an integer >= 0, got {v!r}")
+        if not 0.0 <= self.box_request_rate <= 1.0:
+            raise ConfigError(f"DriverConfig.box_request_rate must be in [0, 1], got {self.box_request_rate}")
+        if self.num_envs % self.ppo.num_minibatches:
+            raise ConfigError(
+                f"DriverConfig.num_envs ({self.num_envs}) must divide into ppo.num_minibatches "
+                f"({self.ppo.num_minibatches})"
+            )
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(num_cars=1, track=self.track, frame_size=self.frame_size, view_metres=self.view_metres)
+
+
+@struct.dataclass
+class Runner:
+    train_state: TrainState
+    env_state: object
+    obs: object
+    done: jax.Array  # (B,) previous step's done, resets the LSTM carry
+    carry: tuple  # LSTM carry (B, H) x 2
+    episode_return: jax.Array  # (B,)
+    key: jax.Array
+    update: jax.Array  # () PPO updates done
+    side: object = ()  # a strategist's own state when one rides along (jaxrace.learn.joint), else empty
+
+
+@struct.dataclass
+class Transition:
+    frame: jax.Array  # (B, H, W, 3) uint8
+    extra: jax.Array  # (B, E) the actor's extra inputs (E = 1 with box_input, else 0)
+    features: jax.Array  # (B, F)
+    reset: jax.Array  # (B,) previous done
+    action: jax.Array  # (B, 3) squashed
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    final_value: jax.Array
+    target: jax.Array  # (B, 3) the expert's action (imitation label)
+
+
+class DriverTrainer:
+    def __init__(self, config: DriverConfig):
+        self.config = config
+        self.env = RaceEnv(config.env_config())
+        inner = self.env
+        if config.start_fuel is not None or config.start_tire is not None:
+            inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
+        self.wrapped = AutoReset(ActionRepeat(inner, config.action_repeat))
+        self.actor = DriverActor(encoder=config.encoder, hidden=config.hidden,
+                                 extra_inputs=1 if config.box_input else 0)
+        self.critic = Critic()
+        race = dict(num_laps=config.num_laps, max_steps=config.max_decisions * config.action_repeat,
+                    crash_cost=config.crash_cost)
+        self.base_params = self.env.default_params(**race)
+
+    # ----------------------------------------------------------------------------------------- set-up
+    def env_params(self, key=None):
+        """Env params with the training track pool (the same for every seed unless a key is given)."""
+        key = jax.random.PRNGKey(self.config.track_seed) if key is None else key
+        return self.env.with_track_pool(self.base_params, key, self.config.track_pool)
+
+    def init(self, key, env_params=None) -> Runner:
+        cfg = self.config
+        env_params = self.env_params() if env_params is None else env_params
+        k_env, k_actor, k_critic, key = jax.random.split(key, 4)
+        obs, env_state = jax.vmap(self.wrapped.reset, (0, None))(jax.random.split(k_env, cfg.num_envs), env_params)
+        carry = ResetLSTM.initial_carry(cfg.num_envs, cfg.hidden)
+        frames = obs.frame[None, :, 0]
+        done = jnp.zeros((cfg.num_envs,), bool)
+        params = {
+            "actor": self.actor.init(k_actor, carry, frames, done[None], self._extra(env_state, None)[None]),
+            "critic": self.critic.init(k_critic, obs.features[:, 0]),
+        }
+        tx = ppo.make_optimizer(cfg.ppo, cfg.num_updates)
+        train_state = TrainState.create(apply_fn=None, params=params, tx=tx)
+        return Runner(
+            train_state=train_state,
+            env_state=env_state,
+            obs=obs,
+            done=done,
+            carry=carry,
+            episode_return=jnp.zeros((cfg.num_envs,)),
+            key=key,
+            update=jnp.zeros((), jnp.int32),
+        )
+
+    # ----------------------------------------------------------------------------------------- rollout
+    def _extra(self, env_state, box):
+        """(B, E) the actor's extra inputs: the box state (pending, or called with this action)."""
+        return box_state_input(env_state.race.box_pending[:, 0], box, 1 if self.config.box_input else 0)
+
+    def _rollout(self, runner: Runner, env_params, profiles, beta, imitation: bool, strategist=None):
+        """num_steps decisions in every env. beta = probability that an env executes the expert's action.
+
+        strategist: None (box calls at random, box_request_rate) or an object whose
+        `decide(side, env_state, key) -> (box (B,), side, record)` calls the stops and whose
+        `observe(side, before, after, info, done) -> (side, record)` follows the race; its records come back
+        as a third trajectory (time-major) and `runner.side` carries its state."""
+        cfg = self.config
+        params = runner.train_state.params
+
+        def step(carry, _):
+            env_state, obs, done, lstm, ep_ret, side, key = carry
+            key, k_act, k_env, k_mix, k_box = jax.random.split(key, 5)
+            frame, features = obs.frame[:, 0], obs.features[:, 0]
+            box, decided = None, {}
+            if strategist is not None:
+                box, side, decided = strategist.decide(side, env_state, k_box)
+            elif cfg.box_request_rate > 0:
+                box = (_approaching_pit(env_state, env_params)
+                       & (jax.random.uniform(k_box, (cfg.num_envs,)) < cfg.box_request_rate)).astype(jnp.float32)
+            extra = self._extra(env_state, box)
+            lstm, mean, log_std = self.actor.apply(params["actor"], lstm, frame[None], done[None], extra[None])
+            dist = squashed_gaussian(mean[0], log_std)
+            action, log_prob = dist.sample_and_log_prob(k_act)
+            if imitation:  # the student drives its mode while it learns to imitate: noise only crashes it
+                action = dist.mode()
+            value = self.critic.apply(params["critic"], features)
+            if imitation or cfg.bc_coef > 0:
+                target = jax.vmap(lambda s: expert.expert_action(
+                    s, env_params, profiles[s.track_id], pace=cfg.teacher_pace, pedal_band=cfg.teacher_pedal_band
+                )[0])(env_state)
+                target = jnp.clip(from_env_action(target), -1.0, 1.0)
+            else:
+                target = jnp.zeros_like(action)
+            if imitation:
+                use_expert = jax.random.uniform(k_mix, (cfg.num_envs,)) < beta
+                executed = jnp.where(use_expert[:, None], target, action)
+            else:
+                executed = action
+            keys = jax.random.split(k_env, cfg.num_envs)
+            before = env_state
+            obs, env_state, reward, new_done, info = jax.vmap(self.wrapped.step, (0, 0, 0, None))(
+                keys, env_state, to_env_action(executed, box)[:, None, :], env_params
+            )
+            reward = reward[:, 0]
+            if not cfg.pit_time_in_reward:  # give back the stop's seconds the env charged
+                race = env_params.race
+                reward = reward + race.time_cost * race.pit_time * info["pit_served"][:, 0]
+            followed = {}
+            if strategist is not None:
+                side, followed = strategist.observe(side, before, env_state, info, new_done)
+            final_value = self.critic.apply(params["critic"], info["final_features"][:, 0])
+            ep_ret = ep_ret + reward
+            t = Transition(
+                frame=frame, extra=extra, features=features, reset=done, action=executed, log_prob=log_prob,
+                value=value,
+                reward=reward, terminated=info["terminated"], truncated=info["truncated"],
+                final_value=final_value, target=target,
+            )
+            stats = {
+                "episodes": new_done.sum(),
+                "return_sum": jnp.where(new_done, ep_ret, 0.0).sum(),
+                "laps": info["lap_completed"][:, 0].sum(),
+                "lap_time_sum": jnp.where(info["lap_completed"][:, 0], info["lap_time"][:, 0], 0.0).sum(),
+                "crashes": (new_done & info["crashed"][:, 0]).sum(),
+                "pit_stops": info["pit_served"][:, 0].sum(),
+                "finishes": (new_done & info["finished"][:, 0]).sum(),
+                "reward": reward.mean(),
+                "speed": info["speed"][:, 0].mean(),
+            }
+            ep_ret = jnp.where(new_done, 0.0, ep_ret)
+            return (env_state, obs, new_done, lstm, ep_ret, side, key), (t, stats, {**decided, **followed})
+
+        init = (runner.env_state, runner.obs, runner.done, runner.carry, runner.episode_return, runner.side,
+                runner.key)
+        (env_state, obs, done, lstm, ep_ret, side, key), (traj, stats, side_traj) = jax.lax.scan(
+            step, init, None, cfg.num_steps)
+        runner = runner.replace(env_state=env_state, obs=obs, done=done, carry=lstm, episode_return=ep_ret,
+                                side=side, key=key)
+        if strategist is not None:
+            return runner, traj, _summarise(stats), side_traj
+        return runner, traj, _summarise(stats)
+
+    # ----------------------------------------------------------------------------------------- updates
+    def _batch(self, runner_before: Runner, runner_after: Runner, traj: Transition):
+        cfg = self.config
+        params = runner_after.train_state.params
+        last_value = self.critic.apply(params["critic"], runner_after.obs.features[:, 0])
+        next_values = ppo.bootstrap_values(traj.value, last_value, traj.truncated, traj.final_value)
+        adv, returns = ppo.gae(traj.reward, traj.value, next_values, traj.terminated, traj.truncated,
+                               gamma=cfg.ppo.gamma, lam=cfg.ppo.gae_lambda)
+        h0, c0 = runner_before.carry
+        actor_on = jnp.broadcast_to(runner_before.update >= cfg.critic_warmup_updates, (1, cfg.num_envs))
+        progress = runner_before.update / max(cfg.num_updates, 1)
+        bc_weight = cfg.bc_floor + (cfg.bc_coef - cfg.bc_floor) * jnp.clip(1.0 - progress, 0.0, 1.0)
+        bc_weight = jnp.broadcast_to(jnp.where(cfg.bc_coef > 0, bc_weight, 0.0), (1, cfg.num_envs))
+        return {"traj": traj, "advantages": adv, "returns": returns, "carry": (h0[None], c0[None]),
+                "actor_on": actor_on, "bc_weight": bc_weight}
+
+    def _policy(self, params, mb):
+        carry = (mb["carry"][0][0], mb["carry"][1][0])
+        traj = mb["traj"]
+        _, mean, log_std = self.actor.apply(params["actor"], carry, traj.frame, traj.reset, traj.extra)
+        value = self.critic.apply(params["critic"], traj.features)
+        return mean, log_std, value
+
+    def _ppo_loss(self, params, mb):
+        traj = mb["traj"]
+        mean, log_std, value = self._policy(params, mb)
+        dist = squashed_gaussian(mean, log_std)
+        loss, metrics = ppo.ppo_loss(dist.log_prob(traj.action), traj.log_prob, mb["advantages"], value,
+                                     traj.value, mb["returns"], dist.entropy(), self.config.ppo)
+        # Critic warm-up: the first updates after imitation fit the value only, so the first policy steps
+        # follow real advantages instead of an untrained critic's noise.
+        critic_only = self.config.ppo.vf_coef * metrics["value_loss"]
+        bc = jnp.mean(jnp.square(jnp.tanh(mean) - traj.target))
+        loss = loss + mb["bc_weight"][0, 0] * bc
+        metrics = {**metrics, "imitation_error": bc}
+        return jnp.where(mb["actor_on"][0, 0], loss, critic_only), metrics
+
+    def _imitation_loss(self, params, mb):
+        traj = mb["traj"]
+        mean, _, value = self._policy(params, mb)
+        per_dim = jnp.mean(jnp.square(jnp.tanh(mean) - traj.target), axis=(0, 1))
+        action_error = per_dim.mean()
+        value_loss = 0.5 * jnp.mean(jnp.square(value - mb["returns"]))
+        metrics = {"imitation_error": action_error, "steer_error": per_dim[0], "pedal_error": per_dim[1:].mean(),
+                   "value_loss": value_loss}
+        return action_error + value_loss, metrics
+
+    # ----------------------------------------------------------------------------------------- chunks
+    def make_chunk(self, imitation: bool = False):
+        """Jitted `updates_per_chunk` updates: (runner, env_params, profiles) -> (runner, metrics)."""
+        cfg = self.config
+        ppo_cfg = cfg.ppo if not imitation else dataclasses.replace(cfg.ppo, num_epochs=2)
+
+        def one_update(runner: Runner, env_params, profiles, beta):
+            before = runner
+            runner, traj, stats = self._rollout(runner, env_params, profiles, beta, imitation)
+            batch = self._batch(before, runner, traj)
+            key, k_upd = jax.random.split(runner.key)
+            loss = self._imitation_loss if imitation else self._ppo_loss
+            train_state, metrics = ppo.update(runner.train_state, batch, k_upd, loss, ppo_cfg)
+            runner = runner.replace(train_state=train_state, key=key,
+                                    update=runner.update + (0 if imitation else 1))
+            return runner, {**stats, **metrics}
+
+        def chunk(runner, env_params, profiles, chunk_index):
+            def body(runner, i):
+                if imitation:
+                    span = max(cfg.dagger_fraction * cfg.imitation_updates, 1)
+                    progress = (chunk_index * cfg.updates_per_chunk + i) / span
+                    beta = jnp.clip(1.0 - progress, 0.0, 1.0)
+                else:
+                    beta = jnp.zeros(())
+                return one_update(runner, env_params, profiles, beta)
+
+            return jax.lax.scan(body, runner, jnp.arange(cfg.updates_per_chunk))
+
+        return jax.jit(chunk)
+
+    def profiles(self, env_params):
+        """The expert's speed profile of every pool track (indexed by track id)."""
+        one = lambda t: expert.speed_profile(t, env_params)
+        return jax.jit(jax.vmap(one))(env_params.tracks)
+
+    def with_optimizer(self, runner: Runner, imitation: bool) -> Runner:
+        """A fresh optimiser around the current parameters: Adam for imitation, the PPO one afterwards."""
+        cfg = self.config
+        params = runner.train_state.params
+        if imitation:
+            # Actor and critic clip their gradients apart: through one shared global-norm clip, the critic's
+            # large early gradients would scale the actor's imitation gradients down to nothing.
+            def part(lr):
+                return optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
+
+            tx = optax.multi_transform(
+                {"actor": part(cfg.imitation_lr), "critic": part(1e-3)}, {"actor": "actor", "critic": "critic"}
+            )
+        else:
+            tx = ppo.make_optimizer(cfg.ppo, cfg.num_updates)
+            if cfg.imitation_updates:
+                # After imitation, explore close to the imitated policy: wide noise would undo it at once.
+                actor = params["actor"]["params"]
+                actor = {**actor, "log_std": jnp.full_like(actor["log_std"], cfg.post_imitation_log_std)}
+                params = {**params, "actor": {**params["actor"], "params": actor}}
+        state = TrainState.create(apply_fn=None, params=params, tx=tx)
+        return runner.replace(train_state=state)
+
+
+def _approaching_pit(env_state, env_params):
+    """(B,) car 0 between the strategist's decision point and the pit entry."""
+    track, s = env_state.track, env_state.race.s[:, 0]
+    to_entry = jnp.mod(track.pit_start - s, track.length)
+    return to_entry <= env_params.race.decision_distance
+
+
+def _summarise(stats):
+    total = {k: v.sum() for k, v in stats.items()}
+    episodes = jnp.maximum(total["episodes"], 1)
+    laps = jnp.maximum(total["laps"], 1)
+    return {
+        "episodes": total["episodes"],
+        "episode_return": total["return_sum"] / episodes,
+        "laps": total["laps"],
+        "lap_time": jnp.where(total["laps"] > 0, total["lap_time_sum"] / laps, jnp.nan),
+        "crash_rate": total["crashes"] / episodes,
+        "pit_stops": total["pit_stops"],
+        "finish_rate": total["finishes"] / episodes,
+        "reward": stats["reward"].mean(),
+        "speed": stats["speed"].mean(),
+    }
+
+
+def make_trainer(config: DriverConfig) -> DriverTrainer:
+    """The pieces the host loop drives chunk by chunk (init, make_chunk, with_optimizer, profiles)."""
+    return DriverTrainer(config)
+
+
+def make_train(config: DriverConfig):
+    """A pure `train(key) -> (runner, metrics)`: imitation then PPO, the whole run as one function.
+
+    For small configs, tests and vmapping over seeds; long runs use the host loop (jaxrace.learn.loop),
+    which calls the same compiled chunks one at a time for progress, metrics and checkpoints.
+    """
+    trainer = DriverTrainer(config)
+    env_params = trainer.env_params()
+    profiles = trainer.profiles(env_params)
+    n_imitation = -(-config.imitation_updates // config.updates_per_chunk)
+    n_ppo = -(-config.num_updates // config.updates_per_chunk)
+
+    def run_phase(runner, imitation: bool, n_chunks: int):
+        chunk = trainer.make_chunk(imitation=imitation)
+
+        def body(runner, index):
+            return chunk(runner, env_params, profiles, index)
+
+        return jax.lax.scan(body, runner, jnp.arange(n_chunks))
+
+    def train(key):
+        runner = trainer.init(key, env_params)
+        metrics = {}
+        if n_imitation:
+            runner, metrics["imitation"] = run_phase(trainer.with_optimizer(runner, imitation=True), True,
+                                                     n_imitation)
+        if n_ppo:
+            runner, metrics["ppo"] = run_phase(trainer.with_optimizer(runner, imitation=False), False, n_ppo)
+        return runner, metrics
+
+    return train
+
+
+def shard_runner(runner: Runner, devices) -> Runner:
+    """Place the env batch across `devices` (a 1-D mesh over the env axis); parameters are replicated.
+
+    Inside the jitted chunk XLA partitions the rollout and the network's batch dimension over the devices,
+    so each CPU host device (one core each) works on its share of the envs.
+    """
+    if len(devices) == 1:
+        return runner
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(devices, ("env",))
+    batch, replicated = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+    put_batch = lambda tree: jax.device_put(tree, batch)
+    return runner.replace(
+        train_state=jax.device_put(runner.train_state, replicated),
+        env_state=put_batch(runner.env_state),
+        obs=put_batch(runner.obs),
+        done=put_batch(runner.done),
+        carry=put_batch(runner.carry),
+        episode_return=put_batch(runner.episode_return),
+        key=jax.device_put(runner.key, replicated),
+        update=jax.device_put(runner.update, replicated),
+    )

@@ -1,0 +1,165 @@
+"""A driver training run into a folder: the chunked loop (jaxrace.learn.loop) with a checkpoint and a resume
+file every chunk, the exports, the pick between the warm start and the PPO result on validation tracks, and a
+race of the chosen driver on held-out tracks.
+
+Files: `metrics.jsonl` is the face's (a callback); here `checkpoint.npz` + `.json` (actor and critic, replaced
+each chunk), `resume.npz` (the whole training state and the loop's position, one atomic file),
+`driver_imitation.npz` / `driver_ppo.npz` (the two candidates), `driver.npz` + `.json` (the chosen one: all a
+race needs), `race.json`, `train.json`; `curve.png` when `figures` is given.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxrace.errors import ConfigError, ExportError
+from jaxrace.io import export
+from jaxrace.io.files import atomic_write_text
+from jaxrace.learn import artifacts, loop
+from jaxrace.learn import driver as driver_lib
+from jaxrace.learn.presets import VALIDATION_SEEDS
+from jaxrace.race import evaluate
+from jaxrace.race import report as race_eval
+
+HELD_OUT_SEEDS = range(1000, 1020)
+
+
+def _host_devices(wanted: int):
+    return jax.devices("cpu")[: max(1, wanted)]
+
+
+def start_from(runner, stem: Path, config):
+    """The runner with its actor replaced by an export's (architecture checked array by array)."""
+    meta = export.load_metadata(stem)
+    if meta.get("layer") != "driver":
+        raise ConfigError(f"--init-from: {stem}.json is not a driver export")
+    for key in ("frame_size", "view_metres", "action_repeat"):
+        if meta["env"].get(key) != getattr(config, key):
+            raise ConfigError(f"--init-from: the export's {key} is {meta['env'].get(key)}, this run's "
+                              f"{getattr(config, key)}")
+    try:
+        actor, _ = export.load_params(stem, template=runner.train_state.params["actor"])
+    except ExportError as err:
+        raise ExportError(f"--init-from: {err}") from None
+    params = {**runner.train_state.params, "actor": actor}
+    return runner.replace(train_state=runner.train_state.replace(params=params))
+
+
+class _Checkpoint:
+    """OUT/checkpoint.npz + .json after every chunk: actor and critic, with the chunk's row."""
+
+    def __init__(self, out: Path, config, seed: int):
+        self.out, self.config, self.seed = out, config, seed
+
+    def on_chunk(self, row, runner) -> None:
+        params = jax.tree_util.tree_map(np.asarray, runner.train_state.params)
+        export.save_params(self.out / "checkpoint", params,
+                           {**artifacts.driver_metadata(self.config, self.seed), "at": row}, force=True)
+
+
+class _KeepWarmStart:
+    """OUT/driver_imitation.npz at the end of imitation, when PPO follows: the report races it beside PPO's."""
+
+    def __init__(self, out: Path, config, seed: int):
+        self.out, self.config, self.seed = out, config, seed
+
+    def on_phase_end(self, phase: str, runner) -> None:
+        if phase == "imitation" and self.config.num_updates:
+            artifacts.save_driver(self.out / "driver_imitation", runner.train_state.params["actor"], self.config,
+                                  self.seed)
+
+
+def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, devices: int = 1,
+                 eval_seeds=HELD_OUT_SEEDS, validation_seeds=VALIDATION_SEEDS, init_from: Path | None = None,
+                 resume: bool = False, callbacks=(), should_stop=lambda: False, figures=None) -> dict:
+    """Train a driver into `out` (see the module docstring) and return the run's report (train.json).
+    init_from: a driver export of the same architecture to start the actor from (fine-tuning; the critic
+    starts fresh). resume: continue from OUT/resume.npz (same config and seed)."""
+    start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    trainer = driver_lib.make_trainer(config)
+    env_params = trainer.env_params()
+    profiles = trainer.profiles(env_params)
+    mesh_devices = _host_devices(devices)
+    if config.num_envs % len(mesh_devices):
+        mesh_devices = mesh_devices[:1]
+    runner = trainer.init(jax.random.PRNGKey(seed), env_params)
+    if init_from is not None:
+        runner = start_from(runner, init_from, config)
+    place = lambda runner: driver_lib.shard_runner(runner, mesh_devices)  # noqa: E731
+    runner = place(runner)
+    phases = [loop.Phase(name, updates, config.updates_per_chunk, trainer.make_chunk(imitation=imitation),
+                         (env_params, profiles),
+                         prepare=lambda runner, imitation=imitation: trainer.with_optimizer(runner, imitation))
+              for name, updates, imitation in (("imitation", config.imitation_updates, True),
+                                               ("ppo", config.num_updates, False))]
+    identity = {"config": export.config_to_dict(config), "seed": seed, "devices": len(mesh_devices),
+                "init_from": None if init_from is None else str(init_from)}
+    callbacks = [_Checkpoint(out, config, seed), _KeepWarmStart(out, config, seed), *callbacks]
+    result = loop.run(phases, runner, decisions_per_update=config.num_envs * config.num_steps, callbacks=callbacks,
+                      resume_path=out / "resume.npz", identity=identity, resume=resume, place=place,
+                      should_stop=should_stop)
+    history = result.history
+    final_stem = out / ("driver_ppo" if (out / "driver_imitation.npz").is_file() else "driver")
+    artifacts.save_driver(final_stem, result.runner.train_state.params["actor"], config, seed)
+    if figures is not None:
+        figures.training_curve(out / "curve.png", history)
+    selection = select_driver(out, final_stem, validation_seeds)
+    npz, meta = export.paths_for(out / "driver")
+    decisions_per_update = config.num_envs * config.num_steps
+    report = {
+        "out": {"params": str(npz), "metadata": str(meta), "metrics": str(out / "metrics.jsonl"),
+                "curve": str(out / "curve.png")},
+        "updates": result.updates,
+        "decisions": result.updates * decisions_per_update,
+        "action_repeat": config.action_repeat,
+        "devices": len(mesh_devices),
+        "compile_s": result.compile_s,
+        "train_s": result.train_s,
+        "wall_s": time.perf_counter() - start,
+        "decisions_per_s": result.updates * decisions_per_update / max(result.train_s, 1e-9),
+        "final": history[-1] if history else None,
+        "init_from": None if init_from is None else str(init_from) + ".npz",
+        "box_request_rate": config.box_request_rate,
+        "selection": selection,
+    }
+    if eval_seeds:
+        chosen = selection["chosen"] if selection else "driver"
+        # each candidate once on the held-out tracks; driver.npz is a copy of the chosen one, so its race is that
+        for name in ("driver_imitation", "driver_ppo") if selection else ("driver",):
+            race = evaluate.race_export(out / name, list(eval_seeds), laps=3)
+            if selection:
+                report[f"race_{name}"] = race
+            if name == chosen:
+                report["race"] = {**race, "driver": str(out / "driver.npz"), "candidate": chosen}
+        atomic_write_text(out / "race.json", json.dumps(report["race"], indent=1) + "\n")
+    atomic_write_text(out / "train.json", json.dumps(report, indent=1, default=float) + "\n")
+    return report
+
+
+def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS) -> dict | None:
+    """driver.npz = the better of the warm start and the PPO result on validation tracks, judged the way it
+    is used: 10-lap races with the one stop the expert's lap table plans. More races finished first, then
+    the lower mean T_total over the tracks both finished. PPO trades safety for speed; a 3-lap race hid
+    what that costs over a race distance."""
+    if final_stem.name == "driver":
+        return None
+    races = {name: race_eval.race_plan(out / name, list(seeds)) for name in ("driver_imitation", "driver_ppo")}
+    both = [i for i in range(len(seeds)) if all(r["t_total_s"][i] is not None for r in races.values())]
+    scores = {}
+    for name, race in races.items():
+        common = [race["t_total_s"][i] for i in both]
+        scores[name] = {"finished": race["finished"], "races": len(seeds),
+                        "mean_t_total_s_common": sum(common) / len(common) if common else None}
+    best = max(scores, key=lambda n: (scores[n]["finished"], -(scores[n]["mean_t_total_s_common"] or 1e9)))
+    for suffix in (".npz", ".json"):
+        shutil.copyfile((out / best).with_suffix(suffix), (out / "driver").with_suffix(suffix))
+    return {"validation_seeds": list(seeds), "laps": race_eval.VALIDATION_LAPS, "plan": races["driver_ppo"]["plan"],
+            "scores": scores, "chosen": best}

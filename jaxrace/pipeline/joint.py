@@ -1,0 +1,97 @@
+"""A joint training run: both layers trained together (jaxrace.learn.joint) in the chunked loop, warm-started
+from the exports of the layers trained apart. Writes OUT/driver.npz + .json (the actor, reading the box state),
+OUT/pit.npz + .json (the strategist, 6 inputs), OUT/resume.npz after every chunk and OUT/train.json."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxrace.errors import ConfigError
+from jaxrace.io import export
+from jaxrace.io.files import atomic_write_text
+from jaxrace.learn import artifacts, joint, loop
+
+SUMMED = ("pit_decisions", "pit_dnfs", "pit_stops", "laps", "episodes")  # counts: summed over the chunk
+
+
+def _finite_mean(values) -> float:
+    """Mean over the chunk's updates, ignoring updates without the figure (e.g. lap time with no lap done)."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if values.size else float("nan")
+
+
+def summarise_chunk(metrics) -> dict:
+    sums = {f"{k}_sum": float(np.asarray(metrics[k]).sum()) for k in SUMMED}
+    return {**{k: _finite_mean(v) for k, v in metrics.items()}, **sums}
+
+
+def warm_start(driver_stem, pit_stem, config: joint.JointConfig):
+    """(driver params {"actor"} or None, pit params or None) from exports; shapes are checked by widen_inputs."""
+    driver_params = pit_params = None
+    if driver_stem is not None:
+        actor, params, meta = artifacts.load_driver(driver_stem)
+        if (actor.encoder, actor.hidden) != (config.driver.encoder, config.driver.hidden):
+            raise ConfigError(f"--driver {driver_stem}: a {actor.encoder} encoder with {actor.hidden} LSTM units; "
+                              f"the joint config has {config.driver.encoder} / {config.driver.hidden}")
+        if meta["env"]["frame_size"] != config.driver.frame_size:
+            raise ConfigError(f"--driver {driver_stem}: frames of {meta['env']['frame_size']} px, the joint config "
+                              f"renders {config.driver.frame_size}")
+        driver_params = {"actor": params}
+    if pit_stem is not None:
+        network, params, _ = artifacts.load_pit(pit_stem)
+        if tuple(network.hidden) != tuple(config.pit_hidden):
+            raise ConfigError(f"--pit {pit_stem}: hidden {list(network.hidden)}, the joint config has "
+                              f"{list(config.pit_hidden)}")
+        pit_params = params
+    return driver_params, pit_params
+
+
+def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_stem=None, pit_stem=None,
+                preset: str = "default", resume: bool = False, callbacks=(), should_stop=lambda: False) -> dict:
+    """Train both layers into `out` and return the run's report (train.json)."""
+    start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    trainer = joint.JointTrainer(config)
+    env_params = trainer.env_params()
+    profiles = trainer.profiles(env_params)
+    driver_params, pit_params = warm_start(driver_stem, pit_stem, config)
+    runner = trainer.init(jax.random.PRNGKey(seed), env_params, driver_params, pit_params)
+    cfg = config.driver
+    per_update = cfg.num_envs * cfg.num_steps
+    phase = loop.Phase("joint", cfg.num_updates, cfg.updates_per_chunk, trainer.make_chunk(), (env_params, profiles),
+                       summarise=summarise_chunk)
+    warm = {"driver": None if driver_stem is None else str(driver_stem) + ".npz",
+            "pit": None if pit_stem is None else str(pit_stem) + ".npz"}
+    identity = {"config": export.config_to_dict(config), "seed": seed, "warm_start": warm}
+    result = loop.run([phase], runner, decisions_per_update=per_update, callbacks=callbacks,
+                      resume_path=out / "resume.npz", identity=identity, resume=resume, should_stop=should_stop)
+    runner, history = result.runner, result.history
+    if not (joint.leaves_finite(runner.train_state.params) and joint.leaves_finite(runner.side.train_state.params)):
+        raise RuntimeError("joint training produced non-finite parameters")
+    to_numpy = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
+    artifacts.save_driver(out / "driver", runner.train_state.params["actor"], cfg, seed, trained="joint",
+                          warm_start=warm, joint_config=export.config_to_dict(config))
+    pit_meta = artifacts.pit_metadata(config.pit_hidden, joint.PIT_OBS_DIM, config, trained="joint",
+                                      warm_start=warm, seed=seed)
+    export.save_params(out / "pit", to_numpy(runner.side.train_state.params), pit_meta, force=True)
+    report = {
+        "layer": "joint", "preset": preset, "seed": seed, "warm_start": warm,
+        "updates": result.updates,
+        "decisions": result.updates * per_update,
+        "compile_s": result.compile_s, "train_s": result.train_s, "wall_s": time.perf_counter() - start,
+        "decisions_per_s": result.updates * per_update / max(result.train_s, 1e-9),
+        "strategist_calls": sum(r["pit_decisions_sum"] for r in history),
+        "pit_stops": sum(r["pit_stops_sum"] for r in history),
+        "dnfs": sum(r["pit_dnfs_sum"] for r in history),
+        "out": {"driver": str(out / "driver.npz"), "pit": str(out / "pit.npz"), "metrics": str(out / "metrics.jsonl")},
+        "final": history[-1],
+    }
+    atomic_write_text(out / "train.json", json.dumps(report, indent=2, default=float) + "\n")
+    return report

@@ -1,0 +1,141 @@
+"""`train all` (what `make train` runs) as plain function calls: the driver, the lap table measured with it, the
+strategist trained on that table, both layers trained together, and a 10-lap race report, in one folder."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from jaxrace.errors import LapTableError, MeasurementError
+from jaxrace.io.files import atomic_write_text
+from jaxrace.learn import pit as pit_train
+from jaxrace.learn.presets import joint_on_driver, joint_preset
+from jaxrace.pipeline.driver import train_driver
+from jaxrace.pipeline.joint import train_joint
+from jaxrace.pipeline.pit import train_pit
+from jaxrace.race import hierarchical
+from jaxrace.race.calibrate import DEFAULT_FUEL, DEFAULT_TIRE, measure_table, write_table
+
+RACE_SEED = 1000  # the held-out track of the 10-lap race report at the end of `train all`
+
+
+def _no_callbacks(layer: str, out: Path) -> list:
+    return []
+
+
+def train_all(driver_config, out: Path, *, seed: int = 0, joint_preset_name: str = "default",
+              reuse_driver: bool = False, driver_options: dict | None = None, callbacks_for=_no_callbacks,
+              should_stop=lambda: False, figures=None, say=lambda text: None) -> dict:
+    """Every phase into `out` (driver files at the top, the joint pair in OUT/joint, the race in OUT/race).
+    driver_options: train_driver's keywords (devices, eval and validation seeds, init_from, resume);
+    callbacks_for(layer, folder): the progress callbacks of each training phase ("driver", "pit", "joint");
+    say(text): one line of progress news; figures: jaxrace.viz.Figures (or None: no plots, no GIF)."""
+    out = Path(out)
+    if reuse_driver:
+        driver = json.loads((out / "train.json").read_text())
+    else:
+        driver = train_driver(driver_config, out, seed=seed, callbacks=callbacks_for("driver", out),
+                              should_stop=should_stop, figures=figures, **(driver_options or {}))
+    table_path = out / "lap_table.json"
+    say("measuring the lap table with the trained driver ...")
+    try:
+        table_report = measure_table(DEFAULT_FUEL, DEFAULT_TIRE, driver=out / "driver")
+        table_source = str(table_path)
+    except (MeasurementError, LapTableError) as err:
+        # a driver too weak to lap every grid point leaves no usable table: fall back to the expert's, and say so
+        say(f"  {err}; the strategist uses the packaged expert table instead")
+        table_report, table_source = None, "expert"
+    if table_report is not None:
+        write_table(table_path, table_report)
+    pit = train_pit(out, pit_train.preset("fast"), table_spec=table_source, seeds=8, seed=seed, preset="fast",
+                    reward="race_time", force=True, callbacks=callbacks_for("pit", out), figures=figures)
+    report = {"driver": driver, "lap_table": table_source, "pit": pit}
+    if figures is not None:
+        metrics = out / "metrics.jsonl"
+        history = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()] \
+            if metrics.is_file() else None
+        figures.reward_curves(out / "reward_curves.png", pit.get("reward_per_update"), history or None)
+    # Then both layers together, warm-started from the pair just trained apart (jaxrace.learn.joint); the race
+    # report races the joint pair, with the pair trained apart beside it.
+    say("training both layers together (joint) ...")
+    config = joint_on_driver(joint_preset(joint_preset_name), driver_config)
+    report["joint"] = train_joint(config, out / "joint", seed=seed, driver_stem=out / "driver", pit_stem=out / "pit",
+                                  preset=joint_preset_name, callbacks=callbacks_for("joint", out / "joint"),
+                                  should_stop=should_stop)
+    report["race"] = race_phase(out, driver=out / "joint" / "driver", pit=out / "joint" / "pit",
+                                versus=(out / "driver", out / "pit"),
+                                table=table_path if table_report is not None else None, figures=figures)
+    atomic_write_text(out / "report.md", race_report_markdown(report))
+    return report
+
+
+def race_phase(out: Path, *, driver: Path, pit: Path, versus: tuple | None = None, table: Path | None = None,
+               seed: int = RACE_SEED, figures=None) -> dict:
+    """The 10-lap race report of a driver and strategist (stems) on a held-out track, in OUT/race/; versus:
+    another (driver, pit) pair raced beside them; table: the lap table the baselines plan on."""
+    race_dir = out / "race"
+    race_dir.mkdir(parents=True, exist_ok=True)
+    report, text = hierarchical.race_report(driver, pit, [seed], 10, out=race_dir, gif=race_dir / "pit_lap.gif",
+                                            figures=figures, table=table, versus=versus)
+    return {"dir": str(race_dir), "ranking": report["ranking"], "targets": report.get("targets"),
+            "t_total_s": {e["name"]: e["t_total_mean_s"] for e in report["entries"]},
+            "text": (race_dir / "race.md").read_text()}
+
+
+def race_report_markdown(report: dict) -> str:
+    d, p = report["driver"], report["pit"]
+    t = p["t_total"]
+
+    def fmt(x, spec=".2f"):
+        return "n/a" if x is None else format(x, spec)
+
+    def race_line(name, race):
+        if not race:
+            return f"- {name}: not raced"
+        return (f"- {name}: laps completed {100 * race['completion_rate']:.1f} % ({race['crashes']} crashes in "
+                f"{race['tracks']} races of {race['laps_per_race']} laps), mean flying lap "
+                f"{fmt(race['mean_lap_time_s'])} s, limit {fmt(race['limit_lap_time_s'])} s, "
+                f"ratio {fmt(race['lap_time_ratio'], '.3f')}")
+
+    seeds = (d.get("race") or {}).get("seeds")
+    chosen = (d.get("selection") or {}).get("chosen", "driver")
+    lines = [
+        "# jaxrace run report",
+        "",
+        "## Driver (CNN-LSTM from pixels)",
+        f"- {d['updates']} updates, {d['decisions']:,} decisions (action repeat {d['action_repeat']}), "
+        f"{fmt(d['decisions_per_s'], ',.0f')} decisions/s, compile {d['compile_s']:.1f} s, "
+        f"train {d['train_s']:.0f} s",
+        f"- held-out track seeds {seeds}, greedy policy:",
+    ]
+    if d.get("selection"):
+        lines += [
+            race_line(f"driver.npz (= {chosen}, chosen on validation tracks)", d.get("race")),
+            race_line("candidate: after imitation (DAgger) only", d.get("race_driver_imitation")),
+            race_line("candidate: imitation, then PPO", d.get("race_driver_ppo")),
+        ]
+    else:
+        lines.append(race_line("driver.npz", d.get("race")))
+    lines += [
+        "",
+        "## Strategist (PPO MLP), 10-lap race on the lap table " + report["lap_table"],
+        f"- T_total learned {t['learned']:.2f} s | DP optimum {t['dp_optimal']:.2f} s | best threshold "
+        f"{t['best_threshold']:.2f} s | never pit {t['never_pit']:.2f} s",
+        f"- gap to DP {100 * p['gap_to_dp']:.3f} %, DP plan (1 = box) {p['plans']['dp_optimal']}",
+        "",
+        "Training curves: `curve.png` (driver), `reward_curves.png` (reward per update and cumulative, both layers).",
+        "",
+    ]
+    joint = report.get("joint")
+    if joint:
+        lines += ["## Both layers trained together (`joint/`), warm-started from the two above",
+                  f"- {joint['updates']} updates, {fmt(joint['decisions_per_s'], ',.0f')} decisions/s, "
+                  f"{joint['strategist_calls']:.0f} strategist calls, {joint['pit_stops']:.0f} stops, "
+                  f"{joint['dnfs']:.0f} DNFs in training", ""]
+    race = report.get("race")
+    if race:
+        who = "the joint pair, beside the pair trained apart (versus)" if joint else "the run's driver and strategist"
+        lines += [f"## Both layers racing: 10-lap race in the full environment (`race/`), {who}", "",
+                  race["text"].split("\n", 2)[-1].strip(), "",
+                  "Plots: `race/race_lap_times.png`, `race/race_resources.png`; GIF: `race/pit_lap.gif`.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,197 @@
+"""The hierarchical race report of a driver and a strategist export: the lineup of baselines raced on the same
+held-out tracks (jaxrace.race.report), another pair beside them (versus), a human's laps; its text and files.
+
+Figures (plots, the pit-lap GIF) are drawn by a `figures` object the caller hands in (jaxrace.viz.Figures):
+this floor never imports the viz face.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+from jaxrace.errors import ConfigError
+from jaxrace.io.files import atomic_write_text
+from jaxrace.learn.artifacts import load_driver, load_physical_table, load_pit, saved_track_config
+from jaxrace.race import report as race_eval
+from jaxrace.race.hierarchy import PitStrategy
+from jaxrace.sim import strategy
+
+VERSUS = "versus: other driver + strategist"
+
+
+@dataclasses.dataclass(frozen=True)
+class Tables:
+    """The lap tables a report plans on: the learned driver's (DP plan, best threshold) and the expert's."""
+
+    driver: strategy.LapTable
+    driver_source: str
+    lap_length_m: float | None  # the mean lap length the driver's table was measured on (None: not known)
+    expert: strategy.LapTable
+    expert_source: str
+
+
+def resolve_tables(table: Path | None, pit: Path, mode: str) -> Tables:
+    """The given table, else the lap_table.json beside the strategist, else the packaged expert table.
+
+    The baselines always plan on physical-mode tables. In paper mode no lap table is meaningful: lap time does not
+    depend on the levels and an empty tank has no effect, so the optimum there is never to stop; the baselines are
+    then the physical plans raced under the paper's rates, and the report says so."""
+    if table is not None:
+        driver_table, driver_source, length = load_physical_table(Path(table))
+    elif (pit.parent / "lap_table.json").is_file():
+        driver_table, driver_source, length = load_physical_table(pit.parent / "lap_table.json")
+    else:
+        driver_table = driver_source = length = None
+    expert_table, expert_source = strategy.default_lap_table(), f"packaged {strategy.DEFAULT_TABLE}"
+    expert_length = strategy.packaged_lap_length()
+    if mode == "paper":
+        driver_source = f"{driver_source} (physical; raced under the paper's constant rates)" if driver_source \
+            else None
+        expert_source += " (physical; raced under the paper's constant rates)"
+    if driver_table is None:
+        driver_table, driver_source = expert_table, f"{expert_source} (no lap table beside --pit)"
+        length = expert_length
+    return Tables(driver_table, driver_source, length, expert_table, expert_source)
+
+
+def _pair(driver: Path, pit: Path):
+    actor, actor_params, meta = load_driver(driver)
+    pit_net, pit_params, pit_meta = load_pit(pit)
+    return {"actor": actor, "actor_params": actor_params, "driver_env": meta["env"], "pit_net": pit_net,
+            "pit_params": pit_params, "pit_obs_dim": pit_meta["network"]["obs_dim"]}, meta, pit_meta
+
+
+def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, mode: str = "physical",
+                        thresholds=race_eval.DEFAULT_THRESHOLDS, table: Path | None = None,
+                        versus: tuple[Path, Path] | None = None, human: dict | None = None) -> dict:
+    """The single-car report (with the traces of the first track) of the pair (driver, pit) on `seeds`."""
+    start = time.perf_counter()
+    pair, meta, pit_meta = _pair(driver, pit)
+    tables = resolve_tables(table, pit, mode)
+    track_cfg = saved_track_config(meta)
+    reward_mode = pit_meta.get("config", {}).get("env", {}).get("reward_mode", "race_time")
+    entries = race_eval.lineup(laps, tables.driver, tables.expert, learned_pit=True, thresholds=thresholds,
+                               reward_mode=reward_mode, track_dp=tables.lap_length_m is not None)
+    logs = race_eval.race_entries(entries, seeds, track_cfg=track_cfg, mode=mode, laps=laps, **pair,
+                                  driver_table=tables.driver, expert_table=tables.expert,
+                                  table_length_m=tables.lap_length_m)
+    if versus is not None:  # the other pair's hierarchical race, same tracks, same program shape
+        other, other_meta, _ = _pair(*versus)
+        if saved_track_config(other_meta) != track_cfg or other_meta["env"] != meta["env"]:
+            raise ConfigError(f"--versus: {versus[0]} was trained on another kind of track or frame than {driver}")
+        entry = race_eval.Entry(VERSUS, "learned", PitStrategy.learned(laps), f"{versus[0]}.npz + {versus[1]}.npz")
+        other_logs = race_eval.race_entries([entry], seeds, track_cfg=track_cfg, mode=mode, laps=laps, **other,
+                                            driver_table=tables.driver, expert_table=tables.expert)
+        entries = entries + [dataclasses.replace(entry, driver="versus")]
+        logs = {**logs, "versus": other_logs["learned"]}
+    report = race_eval.summarise(entries, logs, seeds, laps, with_trace=True)
+    report.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": mode,
+                   "pit_reward": reward_mode, "driver_table": tables.driver_source,
+                   "expert_table": tables.expert_source, "wall_s": time.perf_counter() - start})
+    if human is not None:
+        report["human"] = human_record(human, laps)
+    return report
+
+
+def grid_report(driver: Path, pit: Path, seed: int, laps: int, cars: int, *, mode: str = "physical",
+                table: Path | None = None) -> dict:
+    """One race of `cars` cars from a grid (race_eval.race_grid) as plain data."""
+    start = time.perf_counter()
+    pair, meta, _ = _pair(driver, pit)
+    tables = resolve_tables(table, pit, mode)
+    grid = race_eval.race_grid(seed, laps, cars, track_cfg=saved_track_config(meta), mode=mode, **pair,
+                               driver_table=tables.driver, expert_table=tables.expert)
+    grid.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": mode,
+                 "wall_s": time.perf_counter() - start})
+    return grid
+
+
+def pit_lap_race(driver: Path, pit: Path, seed: int, laps: int, *, mode: str = "physical",
+                 table: Path | None = None) -> dict:
+    """The keyword arguments a pit-lap GIF of the pair needs (figures.pit_lap_gif(path, seed, laps, **these))."""
+    pair, meta, _ = _pair(driver, pit)
+    return {**pair, "track_cfg": saved_track_config(meta), "mode": mode,
+            "driver_table": resolve_tables(table, pit, mode).driver}
+
+
+def without_traces(report: dict) -> dict:
+    """The --json object: everything but the per-race traces (they are in race.json)."""
+    slim = dict(report)
+    slim["entries"] = [{**e, "races": [{k: v for k, v in r.items() if k != "trace"} for r in e["races"]]}
+                       for e in report["entries"]]
+    return slim
+
+
+def human_record(human: dict, laps: int) -> dict:
+    rows = human["laps"]
+    done = [r for r in rows if r["lap_time_s"] > 0]
+    finished = len(done) >= laps
+    return {"seed": human["seed"], "laps": rows, "laps_done": len(done),
+            "t_total_s": done[laps - 1]["race_time_s"] if finished else None,
+            "stops": sum(bool(r["pitted"]) for r in rows)}
+
+
+def report_text(report: dict) -> str:
+    seeds = report["seeds"]
+    lines = [f"hierarchical race: {report['laps']} laps, {report['mode']} resources, track"
+             f"{'s' if len(seeds) > 1 else ''} {seeds[0] if len(seeds) == 1 else f'{seeds[0]}-{seeds[-1]}'}",
+             f"  driver {report['driver']}  strategist {report['pit']} ({report['pit_reward']} reward)",
+             f"  lap tables: learned driver {report['driver_table']}; expert {report['expert_table']}", ""]
+    for row in (r for r in report["entries"] if not r["sweep"]):  # the sweep is ranked only
+        note = f" ({row['note']})" if row["note"] else ""
+        lines += [race_eval.lap_table_text(row["name"] + note, row["races"][0]), ""]
+    human = report.get("human")
+    if human is not None:
+        lines += [human_vs_model_text(human, report["entries"][0]["races"][0]), ""]
+    lines.append(race_eval.ranking_text(report))
+    return "\n".join(lines)
+
+
+def human_vs_model_text(human: dict, model: dict) -> str:
+    """Human laps beside the hierarchical agent's on the same track (the paper's human comparison)."""
+    lines = [f"human vs hierarchical agent  [track {human['seed']}]",
+             "  lap   human      model     fuel h/m       tire h/m     pit h/m"]
+    model_laps = {r["lap"]: r for r in model["laps"]}
+    for r in human["laps"]:
+        m = model_laps.get(r["lap"])
+        mt = f"{m['lap_time_s']:7.2f} s" if m else "      -  "
+        mf = f"{100 * m['fuel']:5.1f}%" if m else "    - "
+        mw = f"{100 * m['tire']:5.1f}%" if m else "    - "
+        mp = ("yes" if m["pit"] else "no") if m else "-"
+        lines.append(f"  {r['lap']:>3}  {r['lap_time_s']:7.2f} s  {mt}  {100 * r['fuel']:5.1f}%/{mf}  "
+                     f"{100 * r['tire']:5.1f}%/{mw}  {'yes' if r['pitted'] else 'no'}/{mp}")
+    h = "DNF" if human["t_total_s"] is None else f"{human['t_total_s']:.2f} s"
+    m = "DNF" if model["t_total_s"] is None else f"{model['t_total_s']:.2f} s"
+    lines.append(f"  T_total human {h} | model {m}")
+    return "\n".join(lines)
+
+
+def write_report_files(out: Path, report: dict, text: str) -> None:
+    """race.json (compact, with the traces) and race.md."""
+    atomic_write_text(out / "race.json", json.dumps(report, separators=(",", ":"), default=float) + "\n")
+    atomic_write_text(out / "race.md", "# jaxrace race report\n\n```\n" + text + "\n```\n")
+
+
+def write_grid_files(out: Path, grid: dict, text: str) -> None:
+    atomic_write_text(out / "race.json", json.dumps(grid, indent=1, default=float) + "\n")
+    atomic_write_text(out / "race.md", "# jaxrace grid race\n\n```\n" + text + "\n```\n")
+
+
+def race_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, out: Path | None = None,
+                gif: Path | None = None, figures=None, **report_options) -> tuple[dict, str]:
+    """(report, text): hierarchical_report, and with `out` its files and plots, with `gif` the pit-lap GIF
+    (both drawn by `figures`; none without it). report["gif"] describes the GIF when one was written."""
+    report = hierarchical_report(driver, pit, seeds, laps, **report_options)
+    text = report_text(report)
+    if out is not None:
+        write_report_files(out, report, text)
+        if figures is not None:
+            figures.race_plots(out, report)
+    if gif is not None and figures is not None:
+        race = pit_lap_race(driver, pit, seeds[0], laps, mode=report_options.get("mode", "physical"),
+                            table=report_options.get("table"))
+        report["gif"] = figures.pit_lap_gif(Path(gif), seeds[0], laps, **race)
+    return report, text

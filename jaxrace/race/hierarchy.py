@@ -1,0 +1,228 @@
+"""The two layers racing together in the full environment: the source paper's Algorithm 1, in simulated time.
+
+Every decision (an action held for `repeat` physics steps) each car's driver acts; when a car passes its
+decision point (`decision_distance` before the pit section) its strategist reads fuel, tire and laps left and
+says stay out or box; a box call latches in the env, which serves the stop in the pit section (+pit_time,
+refill). The race clock is the env's simulated clock, so T_total = T_drive + sum(T_pit) holds exactly.
+
+Strategies are data (`PitStrategy`), so one compiled program races the learned strategist, fixed thresholds and
+open-loop plans side by side (vmap over strategies and tracks). Drivers are static per car: the learned pixel
+driver ("learned") or the scripted expert ("expert"). The loop is a `while_loop` over chunks of decisions that
+stops once every race in the batch is over (under vmap it runs until the slowest one ends).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxrace.learn.distributions import squashed_gaussian
+from jaxrace.learn.networks import PitMLP, ResetLSTM, box_state_input, to_env_action
+from jaxrace.sim import expert
+from jaxrace.sim.env import RaceEnv
+from jaxrace.sim.observe import LAP_REFERENCE_SPEED, observe_levels, strategist_obs  # noqa: F401
+from jaxrace.sim.race import positions
+from jaxrace.sim.wrappers import ActionRepeat
+
+LEARNED, THRESHOLD, PLAN = 0, 1, 2
+DRIVERS = ("learned", "expert")
+
+
+@struct.dataclass
+class PitStrategy:
+    """A strategist as numbers: kind LEARNED (the pit MLP, greedy), THRESHOLD (box when min(fuel, tire) at the
+    decision is below theta) or PLAN (box on lap k where plan[k]). Leading axes batch strategies."""
+
+    kind: jax.Array
+    theta: jax.Array
+    plan: jax.Array  # (laps,) bool
+
+    @staticmethod
+    def learned(laps: int) -> PitStrategy:
+        return PitStrategy(jnp.asarray(LEARNED), jnp.asarray(0.0), jnp.zeros((laps,), bool))
+
+    @staticmethod
+    def threshold(theta, laps: int) -> PitStrategy:
+        return PitStrategy(jnp.asarray(THRESHOLD), jnp.asarray(theta, jnp.float32), jnp.zeros((laps,), bool))
+
+    @staticmethod
+    def fixed_plan(plan) -> PitStrategy:
+        plan = jnp.asarray(plan).astype(bool)
+        return PitStrategy(jnp.asarray(PLAN), jnp.asarray(0.0), plan)
+
+    @staticmethod
+    def never(laps: int) -> PitStrategy:
+        return PitStrategy.fixed_plan(jnp.zeros((laps,), bool))
+
+
+def stack(strategies) -> PitStrategy:
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *strategies)
+
+
+@struct.dataclass
+class RaceLog:
+    """One race, per car (leading axis C). Lap arrays are (C, laps); zero where a lap was not completed."""
+
+    lap_time: jax.Array  # s, line to line (the first from the standing start)
+    fuel_at_line: jax.Array  # level when the lap was completed
+    tire_at_line: jax.Array
+    pitted: jax.Array  # bool: a stop was served in this lap
+    box_called: jax.Array  # bool: the strategist called the car in at this lap's decision point
+    laps_done: jax.Array  # (C,)
+    race_time: jax.Array  # (C,) s: T_total for a finisher (the clock stops at the line)
+    pit_time: jax.Array  # (C,) s: sum of T_pit
+    stops: jax.Array  # (C,)
+    finished: jax.Array  # (C,) bool
+    crashed: jax.Array  # (C,) bool
+    stalled: jax.Array  # (C,) bool: ran dry
+    position: jax.Array  # (C,) at the end (finishers by finish time, then by distance)
+    progress: jax.Array  # (C,) m
+    decisions: jax.Array  # () decisions taken until the race was over
+    trace: dict  # (K, C) every `trace_every` decisions: race_time, fuel, tire, progress, speed, pit_served
+    # With make_race(snapshots=M): car, resources and race state at each decision of one chosen lap (M, C, ...)
+    # and how many were kept, enough to re-render that lap at any size afterwards (jaxrace.race_gif).
+    snapshots: dict | None = None
+
+
+def box_decision(strategy: PitStrategy, obs, laps_done, pit_net: PitMLP | None, pit_params, obs_dim: int = 3):
+    """(C,) bool: each car's call at its decision point (strategy has a leading car axis); the learned
+    strategist reads the first `obs_dim` features of obs."""
+    laps = strategy.plan.shape[-1]
+    threshold = jnp.minimum(obs[:, 0], obs[:, 1]) < strategy.theta
+    plan = jnp.take_along_axis(strategy.plan, jnp.clip(laps_done, 0, laps - 1)[:, None], axis=1)[:, 0]
+    if pit_net is None:
+        learned = jnp.zeros_like(threshold)
+    else:
+        logits, _ = pit_net.apply(pit_params, obs[:, :obs_dim])
+        learned = jnp.argmax(logits, axis=-1) == 1
+    return jnp.where(strategy.kind == LEARNED, learned, jnp.where(strategy.kind == THRESHOLD, threshold, plan))
+
+
+def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decisions: int, actor=None,
+              pit_net: PitMLP | None = None, pit_obs_dim: int = 3, trace_every: int = 10, expert_pace: float = 1.0,
+              snapshots: int = 0):
+    """race(track, params, strategy, actor_params, pit_params, track_id) -> RaceLog, pure (jit/vmap it).
+
+    drivers: one of DRIVERS per car (static); snapshots: keep the states of up to this many decisions of lap
+    `snapshot_lap` (0-based, car 0's lap in progress) for a video; strategy: a PitStrategy with a leading car
+    axis. With frames on,
+    pass `track_id` into a pool whose maps are in `params.textures` (see `RaceEnv.with_track_pool`): a race
+    batch then shares one copy of each map instead of carrying its own.
+    """
+    num_cars = env.config.num_cars
+    if len(drivers) != num_cars or any(d not in DRIVERS for d in drivers):
+        raise ValueError(f"drivers must name one of {DRIVERS} for each of the env's {num_cars} cars, got {drivers}")
+    learned_cars = tuple(c for c, d in enumerate(drivers) if d == "learned")
+    if learned_cars and actor is None:
+        raise ValueError("a learned driver needs the actor network")
+    if learned_cars and not env.config.frame_size:
+        raise ValueError("a learned driver needs frames: EnvConfig.frame_size > 0")
+    stepper = ActionRepeat(env, repeat)
+    chunks = int(math.ceil(max_decisions / trace_every))
+    resource_mode = env.config.resource_mode
+
+    def race(track, params, strategy: PitStrategy, actor_params=None, pit_params=None, track_id=None,
+             snapshot_lap=0) -> RaceLog:
+        params = params.replace(race=params.race.replace(num_laps=laps, max_steps=chunks * trace_every * repeat + 1))
+        _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params, track_id)
+        profile = expert.speed_profile(track, params)
+        carry0 = ResetLSTM.initial_carry(len(learned_cars), actor.hidden) if learned_cars else ()
+        idx = jnp.asarray(learned_cars, jnp.int32)
+
+        def act(state, obs, carry, box):
+            action = expert.expert_action(state, params, profile, box=box, pace=expert_pace,
+                                          resource_mode=resource_mode)
+            if learned_cars:
+                frames = obs.frame[idx][None]
+                extra = box_state_input(state.race.box_pending[idx], box[idx], actor.extra_inputs)[None]
+                carry, mean, log_std = actor.apply(actor_params, carry, frames, jnp.zeros((1, len(learned_cars)), bool),
+                                                   extra)
+                controls = to_env_action(squashed_gaussian(mean[0], log_std).mode(), box[idx])
+                action = action.at[idx].set(controls)
+            return action, carry
+
+        zeros = jnp.zeros((num_cars, laps))
+        log0 = dict(lap_time=zeros, fuel=zeros, tire=zeros, pitted=zeros.astype(bool), called=zeros.astype(bool))
+        trace0 = {name: jnp.zeros((chunks, num_cars)) for name in ("race_time", "fuel", "tire", "progress", "speed")}
+        trace0["pit_served"] = jnp.zeros((chunks, num_cars), bool)
+        pose = lambda st: {"car": st.car, "res": st.res, "race": st.race}  # noqa: E731
+        snap0 = None
+        if snapshots:
+            buffers = jax.tree_util.tree_map(lambda x: jnp.zeros((snapshots,) + x.shape, x.dtype), pose(state))
+            snap0 = {"states": buffers, "count": jnp.zeros((), jnp.int32)}
+
+        def decide(c, _):
+            state, obs, carry, box, done, log, stops_at_line, served_any, n, snap, ref = c
+            action, carry = act(state, obs, carry, box.astype(jnp.float32))
+            obs2, state2, _, done2, info = stepper.step(jax.random.PRNGKey(0), state, action, params)
+            # a finished race stays finished
+            state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, state2)
+            obs = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), obs, obs2)
+            live = ~done
+            race = state.race
+            k = race.laps_done - 1  # index of the lap just completed
+            at_k = jnp.arange(laps)[None, :] == k[:, None]
+            lap_now = (info["lap_completed"] & live)[:, None] & at_k
+            pitted = race.pit_stops > stops_at_line
+            log = dict(
+                lap_time=jnp.where(lap_now, race.last_lap_time[:, None], log["lap_time"]),
+                fuel=jnp.where(lap_now, state.res.fuel[:, None], log["fuel"]),
+                tire=jnp.where(lap_now, state.res.tire[:, None], log["tire"]),
+                pitted=jnp.where(lap_now, pitted[:, None], log["pitted"]),
+                called=log["called"],
+            )
+            stops_at_line = jnp.where(info["lap_completed"] & live, race.pit_stops, stops_at_line)
+            # the strategist: asked at each pass of the decision point, its call goes out with the next action
+            asked = info["decision_point"] & live
+            call = asked & box_decision(strategy, strategist_obs(state, laps, ref), race.laps_done, pit_net,
+                                        pit_params, pit_obs_dim)
+            # the next lap's rates are measured from here, or from the box after a stop (full again)
+            moved = asked | (info["pit_served"] & live)
+            ref = tuple(jnp.where(moved, now, old) for now, old in
+                        zip((state.res.fuel, state.res.tire, race.progress), ref))
+            at_lap = jnp.arange(laps)[None, :] == jnp.clip(race.laps_done, 0, laps - 1)[:, None]
+            log["called"] = log["called"] | (call[:, None] & at_lap)
+            served_any = served_any | (info["pit_served"] & live)
+            n = n + live.astype(jnp.int32)
+            if snapshots:
+                keep = live & (race.laps_done[0] == snapshot_lap)
+                index = jnp.where(keep, snap["count"], snapshots)  # out of range: dropped
+                states = jax.tree_util.tree_map(lambda buf, x: buf.at[index].set(x, mode="drop"), snap["states"],
+                                                pose(state))
+                snap = {"states": states, "count": jnp.minimum(snap["count"] + keep, snapshots)}
+            return (state, obs, carry, call, done | jnp.all(done2), log, stops_at_line, served_any, n, snap, ref), None
+
+        def chunk(c):
+            i, inner, trace = c
+            inner = inner[:7] + (jnp.zeros((num_cars,), bool),) + inner[8:]
+            inner, _ = jax.lax.scan(decide, inner, None, trace_every)
+            state, served = inner[0], inner[7]
+            row = dict(race_time=state.race.race_time, fuel=state.res.fuel, tire=state.res.tire,
+                       progress=state.race.progress, speed=state.car.speed, pit_served=served)
+            trace = {name: trace[name].at[i].set(row[name]) for name in trace}
+            return i + 1, inner, trace
+
+        def running(c):
+            i, inner, _ = c
+            return (i < chunks) & ~inner[4]
+
+        obs = env.observe(state, params)
+        inner = (state, obs, carry0, jnp.zeros((num_cars,), bool), jnp.zeros((), bool), log0,
+                 jnp.zeros((num_cars,), jnp.int32), jnp.zeros((num_cars,), bool), jnp.zeros((), jnp.int32), snap0,
+                 (state.res.fuel, state.res.tire, state.race.progress))
+        i, inner, trace = jax.lax.while_loop(running, chunk, (jnp.zeros((), jnp.int32), inner, trace0))
+        state, log, n, snap = inner[0], inner[5], inner[8], inner[9]
+        race = state.race
+        trace["chunks"] = i
+        return RaceLog(
+            lap_time=log["lap_time"], fuel_at_line=log["fuel"], tire_at_line=log["tire"], pitted=log["pitted"],
+            box_called=log["called"], laps_done=race.laps_done, race_time=race.race_time,
+            pit_time=race.pit_time_total, stops=race.pit_stops, finished=race.finished, crashed=race.crashed,
+            stalled=race.stalled, position=positions(race), progress=race.progress, decisions=jnp.max(n),
+            trace=trace, snapshots=snap,
+        )
+
+    return race

@@ -1,0 +1,103 @@
+"""Driver training runs as processes: SIGKILL then --resume, Ctrl-C, the env batch over two host devices.
+Each compares with the tiny run of conftest's `tiny_run` fixture."""
+
+import json
+
+import numpy as np
+
+from jaxrace import cli
+
+KILL_AFTER_3 = """
+import os, signal, sys
+from jaxrace import cli
+from jaxrace.cli import progress
+
+class KillAfter:  # a callback of the training loop: SIGKILL this process after its 3rd chunk is saved
+    seen = 0
+    def on_chunk(self, row, runner):
+        KillAfter.seen += 1
+        if KillAfter.seen == 3:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+class Bar(progress.ProgressBar):  # the face's bar, with the killer behind it in the callback list
+    def on_chunk(self, row, runner):
+        super().on_chunk(row, runner)
+        KillAfter().on_chunk(row, runner)
+
+progress.ProgressBar = Bar
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_kill_9_then_resume_ends_with_the_same_bytes(tiny_run, tmp_path, capsys):
+    """A run SIGKILLed after 3 of its 4 chunks (by a loop callback), then resumed, ends with byte-identical
+    exports to the uninterrupted run (so the same seed and config also give the same bytes in another process)."""
+    import subprocess
+    import sys
+
+    args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "2000", "--json",
+            "--out", str(tmp_path / "killed")]
+    out = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-c", KILL_AFTER_3, *args], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == -9, proc.stderr[-2000:]
+    assert (out / "resume.npz").is_file() and not (out / "driver_ppo.npz").exists()
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 3
+    capsys.readouterr()
+    assert cli.main(args + ["--resume", "--seed", "1"]) == 2  # another run's state is refused
+    assert "another run" in capsys.readouterr().err
+    assert cli.main(args + ["--resume"]) == 0
+    for name in ("driver_ppo.npz", "driver_imitation.npz", "driver.npz"):
+        assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["update"] for r in rows] == [2, 4, 6, 8]
+    assert cli.main(["train", "driver", "--preset", "tiny", "--out", str(tmp_path / "none"), "--resume"]) == 2
+
+
+def test_env_batch_sharded_over_two_devices_matches_one(tiny_run, tmp_path):
+    """The driver's env batch split over 2 forced CPU host devices (gradients all-reduced by XLA) trains to the
+    same parameters as 1 device: bit for bit on this config (the test allows float tolerance)."""
+    import os
+    import subprocess
+    import sys
+
+    from jaxrace.io import export
+
+    out = tmp_path / "two"
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run([sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny", "--devices", "2",
+                           "--eval-seeds", "", "--validation-seeds", "2000", "--json", "--out", str(out)],
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((out / "train.json").read_text())["devices"] == 2
+    one, _ = export.load_params(tiny_run / "driver_ppo")
+    two, _ = export.load_params(out / "driver_ppo")
+    flat_one, flat_two = export.flatten_params(one), export.flatten_params(two)
+    for name in flat_one:
+        np.testing.assert_allclose(flat_two[name], flat_one[name], rtol=1e-4, atol=1e-5, err_msg=name)
+
+
+def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
+    """SIGINT mid-training: exit code 130, a one-line hint (no traceback), and a resume.npz to continue from."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny",
+                             "--imitation-updates", "2000", "--eval-seeds", "", "--validation-seeds", "2000",
+                             "--json", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not (out / "resume.npz").is_file() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert proc.poll() is None, "finished before it could be interrupted"
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    assert "stopping after this chunk" in err and "interrupted" in err and "--resume" in err
+    assert "Traceback" not in err
+    from jaxrace.io import checkpoint
+
+    position = checkpoint.read_position(out / "resume.npz")
+    assert position["at"]["chunk"] >= 1 and position["at"]["rows"] == position["at"]["chunk"]

@@ -1,0 +1,119 @@
+"""The driver's training pipeline on a tiny config: purity, learning from the expert, export round trip,
+and the `jaxrace train driver` / `jaxrace race` / `jaxrace calibrate --driver` faces."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxrace import cli
+from jaxrace.cli.args import parse_seeds
+from jaxrace.learn import driver as train
+from jaxrace.learn.artifacts import load_driver
+from jaxrace.learn.presets import driver_preset
+from jaxrace.race import evaluate
+
+TINY = driver_preset("tiny")
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="num_envs"):
+        dataclasses.replace(TINY, num_envs=0)
+    with pytest.raises(ValueError, match="minibatches"):
+        dataclasses.replace(TINY, num_envs=9)
+
+
+def test_train_is_pure_and_learns_to_move():
+    config = dataclasses.replace(TINY, imitation_updates=40, num_updates=2, updates_per_chunk=2, imitation_lr=1e-3)
+    run = jax.jit(train.make_train(config))
+    runner, metrics = run(jax.random.PRNGKey(0))
+    again, _ = run(jax.random.PRNGKey(0))
+    same = jax.tree_util.tree_map(lambda a, b: bool(jnp.all(a == b)), runner.train_state.params,
+                                  again.train_state.params)
+    assert all(jax.tree_util.tree_leaves(same))  # same key, same bits
+    imitation = jax.tree_util.tree_map(np.asarray, metrics["imitation"])
+    assert all(np.all(np.isfinite(v)) for k, v in imitation.items() if k != "lap_time")
+    # the imitation error falls: the pixel policy learns the expert's actions
+    assert imitation["imitation_error"][-1].mean() < 0.7 * imitation["imitation_error"][0].mean()
+    assert runner.obs.frame.dtype == jnp.uint8
+
+    # and the greedy pixel policy drives further than the untrained one, on a track it never saw
+    trainer = train.make_trainer(config)
+    env = trainer.env
+    track = evaluate.held_out_track(1000, config.track)
+
+    def distance(actor_params):
+        return evaluate.race_driver(env, trainer.actor, actor_params, trainer.base_params, track, laps=1,
+                                    action_repeat=config.action_repeat, max_decisions=100).distance
+
+    untrained = trainer.init(jax.random.PRNGKey(0)).train_state.params["actor"]
+    before, after = (float(jax.jit(distance)(p)) for p in (untrained, runner.train_state.params["actor"]))
+    assert after > before + 15.0, (before, after)  # measured: 0.5 m untrained, 28 m after 40 updates
+
+
+def test_train_driver_writes_every_artefact(tiny_run):
+    for name in ("driver.npz", "driver.json", "driver_imitation.npz", "driver_ppo.npz", "checkpoint.npz",
+                 "metrics.jsonl", "curve.png", "race.json", "train.json"):
+        assert (tiny_run / name).is_file(), name
+    rows = [json.loads(line) for line in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["phase"] for r in rows] == ["imitation"] * 2 + ["ppo"] * 2
+    assert rows[-1]["decisions"] == 8 * TINY.num_envs * TINY.num_steps
+    report = json.loads((tiny_run / "train.json").read_text())
+    assert report["decisions_per_s"] > 0 and report["action_repeat"] == TINY.action_repeat
+    chosen = report["selection"]["chosen"]
+    assert chosen in ("driver_imitation", "driver_ppo")
+    assert (tiny_run / "driver.npz").read_bytes() == (tiny_run / f"{chosen}.npz").read_bytes()
+
+
+def test_export_load_gives_identical_actions(tiny_run):
+    """The last checkpoint (actor + critic, written from the in-memory state) and the exported PPO driver,
+    loaded through `load_driver`, give bit-identical actions."""
+    from jaxrace.io import export
+
+    actor, params, meta = load_driver(tiny_run / "driver_ppo")
+    assert meta["network"]["hidden"] == TINY.hidden
+    checkpoint, _ = export.load_params(tiny_run / "checkpoint")
+    frames = jax.random.randint(jax.random.PRNGKey(3), (5, 2, 64, 64, 3), 0, 256).astype(jnp.uint8)
+    carry = train.ResetLSTM.initial_carry(2, TINY.hidden)
+    resets = jnp.zeros((5, 2), bool)
+    _, mean, log_std = actor.apply(jax.tree_util.tree_map(jnp.asarray, params), carry, frames, resets)
+    _, mean_ckpt, log_std_ckpt = actor.apply(jax.tree_util.tree_map(jnp.asarray, checkpoint["actor"]), carry,
+                                             frames, resets)
+    np.testing.assert_array_equal(np.asarray(mean), np.asarray(mean_ckpt))
+    np.testing.assert_array_equal(np.asarray(log_std), np.asarray(log_std_ckpt))
+    assert float(jnp.abs(mean).max()) > 0  # a real network output, not all zeros
+
+
+def test_race_reports_the_fields(tiny_run, capsys):
+    assert cli.main(["race", "--driver", str(tiny_run / "driver.npz"), "--seeds", "1000-1001", "--laps", "1",
+                     "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {"completion_rate", "mean_lap_time_s", "limit_lap_time_s", "lap_time_ratio"} <= set(report)
+    assert 0.0 <= report["completion_rate"] <= 1.0 and report["tracks"] == 2
+    assert report["limit_lap_time_s"] > 10.0
+
+
+def test_race_rejects_bad_input(tmp_path, capsys):
+    assert cli.main(["race", "--driver", str(tmp_path / "none.npz")]) == 2
+    for bad in ("5-3", "x", "-2"):
+        with pytest.raises(cli.UsageError):
+            parse_seeds(bad)
+    assert parse_seeds("1,4-6") == [1, 4, 5, 6]
+
+
+def test_summary_counts_laps_and_flying_lap_means():
+    """evaluate.summarise on hand-made reports: completion and flying-lap means."""
+    report = evaluate.RaceReport(
+        laps_done=jnp.array([3, 1]), distance=jnp.array([2400.0, 900.0]),
+        lap_times=jnp.array([[40.0, 30.0, 32.0], [41.0, 0.0, 0.0]]),
+        race_time=jnp.array([102.0, 60.0]), crashed=jnp.array([False, True]), finished=jnp.array([True, False]),
+        limit_lap_time=jnp.array([25.0, 20.0]), centreline_limit_lap_time=jnp.array([27.0, 22.0]))
+    s = evaluate.summarise(report, 3)
+    assert s["completion_rate"] == pytest.approx(4 / 6)
+    assert s["mean_lap_time_s"] == pytest.approx((30 + 32 + 41) / 3)  # flying laps, or the only lap
+    assert s["lap_time_ratio"] == pytest.approx((31 / 25 + 41 / 20) / 2)
+    assert s["crashes"] == 1 and s["races_finished"] == 1
+

@@ -1,0 +1,131 @@
+"""`jaxrace race --pit`: the hierarchical race report, the grid race, the human comparison and bad input.
+
+The exports are untrained networks with real metadata (the tool is under test, not the policies): the pixel
+driver soon leaves the road, the scripted expert baseline finishes."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from jaxrace import cli
+from jaxrace.io import export
+from jaxrace.learn.artifacts import driver_metadata
+from jaxrace.learn.networks import DriverActor, PitMLP, ResetLSTM
+from jaxrace.learn.presets import driver_preset
+
+TINY = driver_preset("tiny")
+SEED = 1000
+
+
+@pytest.fixture(scope="module")
+def exports(tmp_path_factory):
+    out = tmp_path_factory.mktemp("exports")
+    actor = DriverActor(encoder=TINY.encoder, hidden=TINY.hidden)
+    size = TINY.frame_size
+    params = actor.init(jax.random.PRNGKey(0), ResetLSTM.initial_carry(1, TINY.hidden),
+                        jnp.zeros((1, 1, size, size, 3), jnp.uint8), jnp.zeros((1, 1), bool))
+    export.save_params(out / "driver", params, driver_metadata(TINY, 0))
+    pit = PitMLP(hidden=(8,))
+    export.save_params(out / "pit", pit.init(jax.random.PRNGKey(1), jnp.zeros((3,))), {
+        "layer": "pit", "network": {"class": "PitMLP", "hidden": [8], "obs_dim": 3, "n_actions": 2},
+        "config": {"env": {"reward_mode": "race_time"}}})
+    return out
+
+
+def _json(capsys):
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def _race(exports, *extra):
+    return ["race", "--driver", str(exports / "driver.npz"), "--pit", str(exports / "pit.npz"), *extra]
+
+
+def test_report_tables_ranking_files_and_gif(exports, tmp_path, capsys):
+    out = tmp_path / "report"
+    gif = tmp_path / "pit.gif"
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--thresholds", "0.3", "--out", str(out),
+                          "--gif", str(gif))) == 0
+    text = capsys.readouterr().out
+    assert "lap   lap time    fuel    tire   pit" in text and "ranking on 1 track x 1 laps" in text
+    for name in ("race.json", "race.md", "race_lap_times.png", "race_resources.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert gif.stat().st_size > 0
+    report = json.loads((out / "race.json").read_text())
+    names = [e["name"] for e in report["entries"]]
+    assert names[0] == "learned driver + learned strategist" and len(names) == 7
+    assert sorted(e["rank"] for e in report["entries"]) == list(range(1, 8))
+    expert = next(e for e in report["entries"] if e["name"].startswith("expert"))
+    race = expert["races"][0]
+    assert race["outcome"] == "finished" and len(race["laps"]) == 1
+    # T_total = T_drive + T_pit, and equals the sum of its lap times
+    assert race["t_total_s"] == pytest.approx(race["t_drive_s"] + race["t_pit_s"], abs=1e-3)
+    assert race["t_total_s"] == pytest.approx(sum(r["lap_time_s"] for r in race["laps"]), abs=0.01)
+    assert "trace" in race and len(race["trace"]["fuel"]) > 10
+    assert "no lap table beside --pit" in report["driver_table"]  # the exports carry none: the expert's is used
+
+    # --json: one object, with the targets, without the traces; an existing report is kept without --force
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--thresholds", "0.3", "--json")) == 0
+    slim = _json(capsys)
+    assert "targets" in slim and all("trace" not in r for e in slim["entries"] for r in e["races"])
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--out", str(out))) == 2
+
+
+def test_seeds_aggregate(exports, capsys):
+    assert cli.main(_race(exports, "--seeds", "1000-1001", "--laps", "1", "--thresholds", "0.3", "--json")) == 0
+    report = _json(capsys)
+    assert report["seeds"] == [1000, 1001]
+    expert = next(e for e in report["entries"] if e["name"].startswith("expert"))
+    assert expert["finished"] == 2 and expert["t_total_ci95_s"] is not None
+
+
+def test_grid_race_positions_and_gaps(exports, capsys):
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--cars", "2", "--json")) == 0
+    grid = _json(capsys)
+    assert grid["cars"] == 2 and sorted(r["position"] for r in grid["entries"]) == [1, 2]
+    leader = grid["entries"][0]
+    assert leader["name"].startswith("expert") and leader["gap_s"] == 0.0  # the untrained driver does not finish
+
+
+def test_human_laps_beside_the_model(exports, tmp_path, capsys):
+    laps = tmp_path / "laps.csv"
+    laps.write_text("seed,lap,lap_time_s,fuel,tire,pitted,race_time_s\n"
+                    f"{SEED},1,41.5,0.85,0.9,0,41.5\n")
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--thresholds", "0.3", "--human",
+                          str(laps))) == 0
+    text = capsys.readouterr().out
+    assert "human vs hierarchical agent" in text and "T_total human 41.50 s" in text
+
+
+@pytest.mark.parametrize("extra", [
+    ["--seed", "1000", "--seeds", "1000-1001"],
+    ["--cars", "5"],
+    ["--cars", "2", "--seeds", "1000-1001"],
+    ["--gif", "race.png"],
+    ["--thresholds", "1.5"],
+    ["--seeds", "9-3"],
+])
+def test_bad_input_exits_2(exports, extra, capsys):
+    assert cli.main(_race(exports, *extra)) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_bad_exports_and_human_file(exports, tmp_path, capsys):
+    driver = str(exports / "driver.npz")
+    assert cli.main(["race", "--driver", driver, "--cars", "2"]) == 2  # a grid race needs the strategist
+    assert cli.main(["race", "--driver", driver, "--pit", driver]) == 2  # not a strategist export
+    assert cli.main(["race", "--driver", driver, "--pit", str(tmp_path / "none.npz")]) == 2
+    laps = tmp_path / "laps.csv"
+    laps.write_text("seed,lap,lap_time_s,fuel,tire,pitted,race_time_s\n7,1,41.5,0.85,0.9,0,41.5\n")
+    assert cli.main(_race(exports, "--seed", str(SEED), "--human", str(laps))) == 2  # driven on track 7
+    assert "--seed 7" in capsys.readouterr().err
+
+
+def test_paper_mode_runs_the_same_report(exports, capsys):
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "1", "--thresholds", "0.3", "--mode", "paper",
+                          "--json")) == 0
+    report = _json(capsys)
+    assert report["mode"] == "paper" and "paper's constant rates" in report["expert_table"]
+    expert = next(e for e in report["entries"] if e["name"].startswith("expert"))
+    assert expert["races"][0]["outcome"] == "finished"
