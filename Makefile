@@ -2,7 +2,7 @@
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-EXTRAS ?= dev,viz,gym,play
+EXTRAS ?= dev,viz,gym,play,tensorboard
 # Compiled XLA programs persist across runs (tests, benches, training).
 export JAX_COMPILATION_CACHE_DIR ?= $(HOME)/.cache/jaxrace/jax
 

@@ -4,6 +4,7 @@ Ctrl-C as a request to stop after the running chunk."""
 from __future__ import annotations
 
 import json
+import math
 import signal
 import sys
 import threading
@@ -52,7 +53,7 @@ class MetricsFile:
 
 class TensorBoard:
     """Every number of each chunk's row as a TensorBoard scalar (tensorboardX, the `tensorboard` extra), with the
-    update as the step; `prefix/` groups the scalars of one layer."""
+    update as the step; `prefix/` groups the scalars of one layer. Non-finite values are skipped."""
 
     def __init__(self, logdir: Path, prefix: str = ""):
         from tensorboardX import SummaryWriter
@@ -62,7 +63,8 @@ class TensorBoard:
 
     def on_chunk(self, row: dict, runner) -> None:
         for key, value in row.items():
-            if isinstance(value, (int, float)) and key != "update":
+            # a NaN (e.g. lap time in a chunk that completed no lap) is left out, not logged as a warning
+            if isinstance(value, (int, float)) and key != "update" and math.isfinite(value):
                 self.writer.add_scalar(f"{self.prefix}{key}", value, row["update"])
         self.writer.flush()
 
