@@ -43,8 +43,9 @@ class MetricsFile:
         self.path = Path(path)
 
     def on_start(self, total_updates: int, done_updates: int, history) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.path.write_text("".join(json.dumps(row) + "\n" for row in history))
+        from jaxrace.io.files import atomic_write_text
+
+        atomic_write_text(self.path, "".join(json.dumps(row) + "\n" for row in history))
 
     def on_chunk(self, row: dict, runner) -> None:
         with self.path.open("a") as handle:

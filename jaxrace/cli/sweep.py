@@ -47,7 +47,9 @@ def run_sweep(args) -> dict:
     report["processes"] = jax.process_count()
     if jax.process_index() != 0:  # process 0 writes and reports
         return None
-    (out / "sweep.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    from jaxrace.io.files import atomic_write_text
+
+    atomic_write_text(out / "sweep.json", json.dumps(report, indent=1, default=float) + "\n")
     if not args.json:
         agg = report["aggregate"]
         print(f"sweep {args.layer}: {report['seeds']} seeds on {report['devices']} device(s), "
