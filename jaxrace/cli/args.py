@@ -121,10 +121,15 @@ def parse_rates(text, default: float) -> list[float]:
 
 
 def figures():
-    """The viz face's figures, or None without the viz extra (the report is still written, without plots)."""
-    try:
-        from jaxrace.viz import Figures
-    except ImportError as err:  # pragma: no cover
-        print(f"plots skipped ({err}); install the viz extra: pip install -e '.[viz]'", file=sys.stderr)
+    """The viz face's figures, or None without the viz extra (runs and reports are still written, without plots).
+    jaxrace.viz imports its libraries only when it draws, so their presence is checked here."""
+    import importlib.util
+
+    missing = [name for name in ("matplotlib", "imageio", "PIL") if importlib.util.find_spec(name) is None]
+    if missing:
+        print(f"plots skipped (no {', '.join(missing)}); install the viz extra: pip install -e '.[viz]'",
+              file=sys.stderr)
         return None
+    from jaxrace.viz import Figures
+
     return Figures()

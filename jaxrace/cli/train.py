@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from jaxrace.cli.args import UsageError, check_out_dir, export_stem, parse_seeds
+from jaxrace.cli.args import UsageError, check_out_dir, export_stem, figures, parse_seeds
 from jaxrace.errors import ResumeError  # the library's message names the file; the face adds the flag
 
 LAYERS = ("driver", "pit", "all", "joint")
@@ -24,12 +24,6 @@ def _say(text: str) -> None:
 
 def _seed_list(text: str) -> list[int]:
     return parse_seeds(text) if text.strip() else []
-
-
-def _figures():
-    from jaxrace.cli.args import figures
-
-    return figures()
 
 
 def callbacks_for(args, layer: str, folder: Path) -> list:
@@ -87,6 +81,12 @@ def _driver_config(args):
         raise UsageError(str(err)) from None
 
 
+def _check_resume(out: Path, resume: bool) -> None:
+    """Before anything compiles (the loop checks the file's contents later)."""
+    if resume and not (out / "resume.npz").is_file():
+        raise UsageError(f"--resume: no {out / 'resume.npz'} (nothing to resume; start without --resume)")
+
+
 def _driver_options(args) -> dict:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -100,8 +100,7 @@ def _driver_options(args) -> dict:
         init_from = init_from.with_suffix("") if init_from.suffix in (".npz", ".json") else init_from
         if not init_from.with_suffix(".npz").is_file():
             raise UsageError(f"--init-from: no file {init_from.with_suffix('.npz')}")
-    if resume and not (out / "resume.npz").is_file():
-        raise UsageError(f"--resume: no {out / 'resume.npz'} (nothing to resume; start without --resume)")
+    _check_resume(out, resume)
     return {"devices": args.devices, "eval_seeds": args.eval_seeds, "validation_seeds": args.validation_seeds,
             "init_from": init_from, "resume": resume}
 
@@ -113,7 +112,7 @@ def _train_driver(args) -> dict:
     config, options = _driver_config(args), _driver_options(args)
     with StopOnCtrlC() as stop:
         try:
-            report = train_driver(config, Path(args.out), seed=args.seed, should_stop=stop.asked, figures=_figures(),
+            report = train_driver(config, Path(args.out), seed=args.seed, should_stop=stop.asked, figures=figures(),
                                   callbacks=callbacks_for(args, "driver", Path(args.out)), **options)
         except ResumeError as err:
             raise UsageError(f"--resume: {err}") from None
@@ -149,7 +148,7 @@ def _train_all(args) -> dict:
             report = train_all(config, out, seed=args.seed, reuse_driver=reuse, driver_options=options,
                                joint_preset_name="tiny" if args.preset == "tiny" else "default",
                                callbacks_for=lambda layer, folder: callbacks_for(args, layer, folder),
-                               should_stop=stop.asked, figures=_figures(), say=_say)
+                               should_stop=stop.asked, figures=figures(), say=_say)
         except ResumeError as err:
             raise UsageError(f"--resume: {err}") from None
     if not args.json:
@@ -181,8 +180,7 @@ def _train_joint(args) -> dict:
         raise UsageError("--updates must be >= 1 for joint training")
     driver_stem = export_stem(args.driver, "--driver") if args.driver else None
     pit_stem = export_stem(args.pit, "--pit") if args.pit else None
-    if resume and not (out / "resume.npz").is_file():
-        raise UsageError(f"--resume: no {out / 'resume.npz'} (nothing to resume; start without --resume)")
+    _check_resume(out, resume)
     with StopOnCtrlC() as stop:
         try:
             report = train_joint(config, out, seed=args.seed, driver_stem=driver_stem, pit_stem=pit_stem, preset=preset,
@@ -218,7 +216,7 @@ def _train_pit(args) -> dict:
         config = dataclasses.replace(config, num_updates=args.updates)
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
-                       figures=_figures())
+                       figures=figures())
     if not args.json:
         _print_table(result)
     return result

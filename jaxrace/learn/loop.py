@@ -71,7 +71,8 @@ def mean_metrics(metrics) -> dict:
     return {k: float(np.asarray(v).mean()) for k, v in metrics.items()}
 
 
-def _call(callbacks, name: str, *args) -> None:
+def notify(callbacks, name: str, *args) -> None:
+    """Call `name(*args)` on every callback that has it."""
     for callback in callbacks:
         method = getattr(callback, name, None)
         if method is not None:
@@ -109,7 +110,7 @@ def run(phases: Sequence[Phase], runner, *, decisions_per_update: int, callbacks
         if history is None or len(history) != at["rows"]:
             raise ResumeError(f"{resume_path} holds no history of its rows (written by an older version)")
     compile_s, chunk_s, done = at["compile_s"], at["chunk_s"], at["done_updates"]
-    _call(callbacks, "on_start", sum(p.updates for p in phases), done, list(history))
+    notify(callbacks, "on_start", sum(p.updates for p in phases), done, list(history))
     for phase_index, phase in enumerate(phases):
         if phase.updates == 0 or phase_index < at["phase"]:
             continue
@@ -146,9 +147,9 @@ def run(phases: Sequence[Phase], runner, *, decisions_per_update: int, callbacks
                   "chunk_s": chunk_s, "rows": len(history)}
             if resume_path is not None:
                 checkpoint.save_state(resume_path, runner, {"identity": identity, "at": at, "history": history})
-            _call(callbacks, "on_chunk", row, runner)
+            notify(callbacks, "on_chunk", row, runner)
             if should_stop():  # this chunk is saved: leave now
                 raise KeyboardInterrupt
-        _call(callbacks, "on_phase_end", phase.name, runner)
-    _call(callbacks, "on_end", history)
+        notify(callbacks, "on_phase_end", phase.name, runner)
+    notify(callbacks, "on_end", history)
     return LoopResult(runner=runner, history=history, updates=done, compile_s=compile_s, train_s=chunk_s)

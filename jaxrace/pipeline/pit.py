@@ -75,14 +75,14 @@ def train_and_compare(config, seeds: int = 8, seed: int = 0, table=None, callbac
     train_start = time.perf_counter()
     runner = init_seeds(keys, table)
     greedy, rewards = [], []
-    loop._call(callbacks, "on_start", config.num_updates, 0, [])
+    loop.notify(callbacks, "on_start", config.num_updates, 0, [])
     for index in range(config.num_updates // chunk):
         runner, metrics = run_chunk(runner)
         greedy.append(np.asarray(metrics["greedy_t_total"]))  # blocks: progress is real
         rewards.append(np.asarray(metrics["mean_reward"]))
-        loop._call(callbacks, "on_chunk", {"update": (index + 1) * chunk, "t_total": float(greedy[-1][:, -1].mean())},
+        loop.notify(callbacks, "on_chunk", {"update": (index + 1) * chunk, "t_total": float(greedy[-1][:, -1].mean())},
                    runner)
-    loop._call(callbacks, "on_end", [])
+    loop.notify(callbacks, "on_end", [])
     train_s = time.perf_counter() - train_start
 
     params = runner.train_state.params

@@ -146,6 +146,5 @@ def race_export(stem, seeds: list[int], laps: int = 3) -> dict:
     # params as an argument, not a closure: no 6 MB constants in the program, and one compiled program (and
     # persistent-cache entry) serves every driver of the same architecture
     report = jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds))
-    summary = summarise(report, laps) | {"seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else seeds,
-                                         "driver": str(stem) + ".npz"}
-    return summary
+    return summarise(report, laps) | {"seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else seeds,
+                                      "driver": str(stem) + ".npz"}

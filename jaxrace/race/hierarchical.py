@@ -57,33 +57,45 @@ def resolve_tables(table: Path | None, pit: Path, mode: str) -> Tables:
     return Tables(driver_table, driver_source, length, expert_table, expert_source)
 
 
-def _pair(driver: Path, pit: Path):
+@dataclasses.dataclass(frozen=True)
+class Pair:
+    """A driver and a strategist export, loaded: `race` holds the keyword arguments the racing functions take."""
+
+    race: dict
+    meta: dict  # the driver's metadata
+    pit_meta: dict
+
+
+def load_pair(driver: Path, pit: Path) -> Pair:
     actor, actor_params, meta = load_driver(driver)
     pit_net, pit_params, pit_meta = load_pit(pit)
-    return {"actor": actor, "actor_params": actor_params, "driver_env": meta["env"], "pit_net": pit_net,
-            "pit_params": pit_params, "pit_obs_dim": pit_meta["network"]["obs_dim"]}, meta, pit_meta
+    return Pair({"actor": actor, "actor_params": actor_params, "driver_env": meta["env"], "pit_net": pit_net,
+                 "pit_params": pit_params, "pit_obs_dim": pit_meta["network"]["obs_dim"]}, meta, pit_meta)
 
 
 def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, mode: str = "physical",
                         thresholds=race_eval.DEFAULT_THRESHOLDS, table: Path | None = None,
-                        versus: tuple[Path, Path] | None = None, human: dict | None = None) -> dict:
-    """The single-car report (with the traces of the first track) of the pair (driver, pit) on `seeds`."""
+                        versus: tuple[Path, Path] | None = None, human: dict | None = None,
+                        pair: Pair | None = None, tables: Tables | None = None) -> dict:
+    """The single-car report (with the traces of the first track) of the pair (driver, pit) on `seeds`.
+    pair, tables: already loaded (load_pair, resolve_tables) by a caller that needs them again."""
     start = time.perf_counter()
-    pair, meta, pit_meta = _pair(driver, pit)
-    tables = resolve_tables(table, pit, mode)
+    pair = load_pair(driver, pit) if pair is None else pair
+    tables = resolve_tables(table, pit, mode) if tables is None else tables
+    meta = pair.meta
     track_cfg = saved_track_config(meta)
-    reward_mode = pit_meta.get("config", {}).get("env", {}).get("reward_mode", "race_time")
+    reward_mode = pair.pit_meta.get("config", {}).get("env", {}).get("reward_mode", "race_time")
     entries = race_eval.lineup(laps, tables.driver, tables.expert, learned_pit=True, thresholds=thresholds,
                                reward_mode=reward_mode, track_dp=tables.lap_length_m is not None)
-    logs = race_eval.race_entries(entries, seeds, track_cfg=track_cfg, mode=mode, laps=laps, **pair,
+    logs = race_eval.race_entries(entries, seeds, track_cfg=track_cfg, mode=mode, laps=laps, **pair.race,
                                   driver_table=tables.driver, expert_table=tables.expert,
                                   table_length_m=tables.lap_length_m)
     if versus is not None:  # the other pair's hierarchical race, same tracks, same program shape
-        other, other_meta, _ = _pair(*versus)
-        if saved_track_config(other_meta) != track_cfg or other_meta["env"] != meta["env"]:
+        other = load_pair(*versus)
+        if saved_track_config(other.meta) != track_cfg or other.meta["env"] != meta["env"]:
             raise ConfigError(f"--versus: {versus[0]} was trained on another kind of track or frame than {driver}")
         entry = race_eval.Entry(VERSUS, "learned", PitStrategy.learned(laps), f"{versus[0]}.npz + {versus[1]}.npz")
-        other_logs = race_eval.race_entries([entry], seeds, track_cfg=track_cfg, mode=mode, laps=laps, **other,
+        other_logs = race_eval.race_entries([entry], seeds, track_cfg=track_cfg, mode=mode, laps=laps, **other.race,
                                             driver_table=tables.driver, expert_table=tables.expert)
         entries = entries + [dataclasses.replace(entry, driver="versus")]
         logs = {**logs, "versus": other_logs["learned"]}
@@ -100,21 +112,18 @@ def grid_report(driver: Path, pit: Path, seed: int, laps: int, cars: int, *, mod
                 table: Path | None = None) -> dict:
     """One race of `cars` cars from a grid (race_eval.race_grid) as plain data."""
     start = time.perf_counter()
-    pair, meta, _ = _pair(driver, pit)
+    pair = load_pair(driver, pit)
     tables = resolve_tables(table, pit, mode)
-    grid = race_eval.race_grid(seed, laps, cars, track_cfg=saved_track_config(meta), mode=mode, **pair,
+    grid = race_eval.race_grid(seed, laps, cars, track_cfg=saved_track_config(pair.meta), mode=mode, **pair.race,
                                driver_table=tables.driver, expert_table=tables.expert)
     grid.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": mode,
                  "wall_s": time.perf_counter() - start})
     return grid
 
 
-def pit_lap_race(driver: Path, pit: Path, seed: int, laps: int, *, mode: str = "physical",
-                 table: Path | None = None) -> dict:
+def pit_lap_race(pair: Pair, tables: Tables, mode: str = "physical") -> dict:
     """The keyword arguments a pit-lap GIF of the pair needs (figures.pit_lap_gif(path, seed, laps, **these))."""
-    pair, meta, _ = _pair(driver, pit)
-    return {**pair, "track_cfg": saved_track_config(meta), "mode": mode,
-            "driver_table": resolve_tables(table, pit, mode).driver}
+    return {**pair.race, "track_cfg": saved_track_config(pair.meta), "mode": mode, "driver_table": tables.driver}
 
 
 def without_traces(report: dict) -> dict:
@@ -181,17 +190,18 @@ def write_grid_files(out: Path, grid: dict, text: str) -> None:
 
 
 def race_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, out: Path | None = None,
-                gif: Path | None = None, figures=None, **report_options) -> tuple[dict, str]:
+                gif: Path | None = None, figures=None, mode: str = "physical", table: Path | None = None,
+                **report_options) -> tuple[dict, str]:
     """(report, text): hierarchical_report, and with `out` its files and plots, with `gif` the pit-lap GIF
     (both drawn by `figures`; none without it). report["gif"] describes the GIF when one was written."""
-    report = hierarchical_report(driver, pit, seeds, laps, **report_options)
+    pair, tables = load_pair(driver, pit), resolve_tables(table, pit, mode)
+    report = hierarchical_report(driver, pit, seeds, laps, mode=mode, table=table, pair=pair, tables=tables,
+                                 **report_options)
     text = report_text(report)
     if out is not None:
         write_report_files(out, report, text)
         if figures is not None:
             figures.race_plots(out, report)
     if gif is not None and figures is not None:
-        race = pit_lap_race(driver, pit, seeds[0], laps, mode=report_options.get("mode", "physical"),
-                            table=report_options.get("table"))
-        report["gif"] = figures.pit_lap_gif(Path(gif), seeds[0], laps, **race)
+        report["gif"] = figures.pit_lap_gif(Path(gif), seeds[0], laps, **pit_lap_race(pair, tables, mode))
     return report, text

@@ -23,7 +23,7 @@ from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import PitMLP, ResetLSTM, box_state_input, to_env_action
 from jaxrace.sim import expert
 from jaxrace.sim.env import RaceEnv
-from jaxrace.sim.observe import LAP_REFERENCE_SPEED, observe_levels, strategist_obs  # noqa: F401
+from jaxrace.sim.observe import strategist_obs
 from jaxrace.sim.race import positions
 from jaxrace.sim.wrappers import ActionRepeat
 

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxrace.learn.artifacts import load_driver, saved_track_config
 from jaxrace.learn.networks import PitMLP
 from jaxrace.race import evaluate, hierarchy
 from jaxrace.race.hierarchy import PitStrategy
@@ -374,8 +375,6 @@ VALIDATION_LAPS = 10
 def race_plan(driver_stem, seeds, laps: int = VALIDATION_LAPS, table: strategy.LapTable | None = None) -> dict:
     """A driver export raced over `laps` laps with the DP plan of a lap table (default: the packaged expert
     table: one stop) on each track: what picking a driver for the hierarchical race should look at."""
-    from jaxrace.learn.artifacts import load_driver, saved_track_config
-
     table = strategy.default_lap_table() if table is None else table
     actor, actor_params, meta = load_driver(driver_stem)
     plan = strategy.dp_optimum(table, strategy.StrategyConfig(race_laps=laps)).plan

@@ -12,17 +12,14 @@ import os, signal, sys
 from jaxrace import cli
 from jaxrace.cli import progress
 
-class KillAfter:  # a callback of the training loop: SIGKILL this process after its 3rd chunk is saved
-    seen = 0
-    def on_chunk(self, row, runner):
-        KillAfter.seen += 1
-        if KillAfter.seen == 3:
-            os.kill(os.getpid(), signal.SIGKILL)
+class Bar(progress.ProgressBar):  # the face's bar (the last callback), SIGKILLing after the 3rd saved chunk
+    chunks = 0
 
-class Bar(progress.ProgressBar):  # the face's bar, with the killer behind it in the callback list
     def on_chunk(self, row, runner):
         super().on_chunk(row, runner)
-        KillAfter().on_chunk(row, runner)
+        Bar.chunks += 1
+        if Bar.chunks == 3:
+            os.kill(os.getpid(), signal.SIGKILL)
 
 progress.ProgressBar = Bar
 sys.exit(cli.main(sys.argv[1:]))
