@@ -32,7 +32,7 @@ config = dataclasses.replace(config, num_updates=updates, advantage_norm=norm)
 if mode == "envs":  # stratified minibatches, so the 2-device run trains what the 1-device run trains
     config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, shuffle_blocks=2,
                                                                  num_minibatches=minibatches))
-table = strategy.default_lap_table()
+table = strategy.StrategyParams(strategy.default_lap_table())
 init, run = pit_train.make_train_parts(config)
 if mode == "seeds":
     mesh = seed_mesh(seeds, devices)

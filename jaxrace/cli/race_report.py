@@ -71,13 +71,13 @@ def run_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> di
             print(text)
         if out is not None:
             hierarchical.write_grid_files(out, grid, text)
-        return grid
+        return grid.to_dict()
     report, text = hierarchical.race_report(driver, pit, seeds, laps, out=out, gif=args.gif, figures=figures(),
                                             mode=args.mode, thresholds=thresholds, table=table, versus=versus,
                                             human=human)
     if not args.json:
         print(text)
-        if "gif" in report:
-            gif = report["gif"]
+        if "gif" in report.about:
+            gif = report.about["gif"]
             print(f"wrote {gif['path']} ({gif['frames']} frames, lap {gif['lap']})")
-    return hierarchical.without_traces(report)
+    return report.to_dict(traces=False)  # the traces are in race.json

@@ -6,6 +6,11 @@
     runner = trainer.init(key)                    #   envs, network, optimiser
     chunk = trainer.make_chunk(imitation=False)   #   K updates, compiled once
 
+The env is an argument (default: `RaceEnv(config.env_config())`); any env with RaceEnv's API (obs with
+`frame` and `features` per car, RaceEnv's info keys, `default_params`, `with_track_pool`) trains the same way,
+which is how the tests prove this trainer on probe envs. The teacher labels imitation targets; the default is
+the scripted expert (`ExpertTeacher`), and a run without imitation or behaviour cloning needs none.
+
 Warm start: the source paper's driver was itself pre-trained. Here the scripted expert (pure pursuit on the
 centreline with a forward-backward speed profile, privileged) labels every visited state, and the pixel
 policy is regressed onto its actions while the executed action is the expert's with probability beta and
@@ -138,10 +143,33 @@ class Transition:
     target: jax.Array  # (B, 3) the expert's action (imitation label)
 
 
+class ExpertTeacher:
+    """The scripted expert as teacher: pure pursuit on the centreline with its forward-backward speed profile,
+    labelling at `pace` of its target speed."""
+
+    def __init__(self, pace: float = 1.0, pedal_band: float = 2.0):
+        self.pace, self.pedal_band = pace, pedal_band
+
+    def prepare(self, env_params):
+        """What labelling needs once per track pool: the speed profile of every pool track (by track id)."""
+        one = lambda t: expert.speed_profile(t, env_params)
+        return jax.jit(jax.vmap(one))(env_params.tracks)
+
+    def label(self, state, env_params, profiles):
+        """The env action (3,) [steer, throttle, brake] the expert takes in one env's state."""
+        return expert.expert_action(state, env_params, profiles[state.track_id], pace=self.pace,
+                                    pedal_band=self.pedal_band)[0]
+
+
 class DriverTrainer:
-    def __init__(self, config: DriverConfig):
+    def __init__(self, config: DriverConfig, env=None, teacher=None):
         self.config = config
-        self.env = RaceEnv(config.env_config())
+        if env is None:
+            env = RaceEnv(config.env_config())
+            teacher = ExpertTeacher(config.teacher_pace, config.teacher_pedal_band) if teacher is None else teacher
+        if teacher is None and (config.imitation_updates or config.bc_coef > 0):
+            raise ConfigError("imitation_updates > 0 or bc_coef > 0 needs a teacher to label the env's states")
+        self.env, self.teacher = env, teacher
         inner = self.env
         if config.start_fuel is not None or config.start_tire is not None:
             inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
@@ -187,7 +215,9 @@ class DriverTrainer:
     # ----------------------------------------------------------------------------------------- rollout
     def _extra(self, env_state, box):
         """(B, E) the actor's extra inputs: the box state (pending, or called with this action)."""
-        return box_state_input(env_state.race.box_pending[:, 0], box, 1 if self.config.box_input else 0)
+        if not self.config.box_input:
+            return jnp.zeros((jax.tree_util.tree_leaves(env_state)[0].shape[0], 0))
+        return box_state_input(env_state.race.box_pending[:, 0], box, 1)
 
     def _rollout(self, runner: Runner, env_params, profiles, beta, imitation: bool, strategist=None):
         """num_steps decisions in every env. beta = probability that an env executes the expert's action.
@@ -217,9 +247,7 @@ class DriverTrainer:
                 action = dist.mode()
             value = self.critic.apply(params["critic"], features)
             if imitation or cfg.bc_coef > 0:
-                target = jax.vmap(lambda s: expert.expert_action(
-                    s, env_params, profiles[s.track_id], pace=cfg.teacher_pace, pedal_band=cfg.teacher_pedal_band
-                )[0])(env_state)
+                target = jax.vmap(lambda s: self.teacher.label(s, env_params, profiles))(env_state)
                 target = jnp.clip(from_env_action(target), -1.0, 1.0)
             else:
                 target = jnp.zeros_like(action)
@@ -240,7 +268,7 @@ class DriverTrainer:
             followed = {}
             if strategist is not None:
                 side, followed = strategist.observe(side, before, env_state, info, new_done)
-            final_value = self.critic.apply(params["critic"], info["final_features"][:, 0])
+            final_value = self.critic.apply(params["critic"], info["final_obs"].features[:, 0])
             ep_ret = ep_ret + reward
             t = Transition(
                 frame=frame, extra=extra, features=features, reset=done, action=executed, log_prob=log_prob,
@@ -351,9 +379,8 @@ class DriverTrainer:
         return jax.jit(chunk)
 
     def profiles(self, env_params):
-        """The expert's speed profile of every pool track (indexed by track id)."""
-        one = lambda t: expert.speed_profile(t, env_params)
-        return jax.jit(jax.vmap(one))(env_params.tracks)
+        """What the teacher needs once per track pool (the expert's speed profiles; () without a teacher)."""
+        return () if self.teacher is None else self.teacher.prepare(env_params)
 
     def with_optimizer(self, runner: Runner, imitation: bool) -> Runner:
         """A fresh optimiser around the current parameters: Adam for imitation, the PPO one afterwards."""
@@ -403,18 +430,18 @@ def _summarise(stats):
     }
 
 
-def make_trainer(config: DriverConfig) -> DriverTrainer:
+def make_trainer(config: DriverConfig, env=None, teacher=None) -> DriverTrainer:
     """The pieces the host loop drives chunk by chunk (init, make_chunk, with_optimizer, profiles)."""
-    return DriverTrainer(config)
+    return DriverTrainer(config, env, teacher)
 
 
-def make_train(config: DriverConfig):
+def make_train(config: DriverConfig, env=None, teacher=None):
     """A pure `train(key) -> (runner, metrics)`: imitation then PPO, the whole run as one function.
 
     For small configs, tests and vmapping over seeds; long runs use the host loop (jaxrace.learn.loop),
     which calls the same compiled chunks one at a time for progress, metrics and checkpoints.
     """
-    trainer = DriverTrainer(config)
+    trainer = DriverTrainer(config, env, teacher)
     env_params = trainer.env_params()
     profiles = trainer.profiles(env_params)
     n_imitation = -(-config.imitation_updates // config.updates_per_chunk)

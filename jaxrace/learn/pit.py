@@ -1,7 +1,9 @@
 """PPO for the pit-stop strategist on a vmapped batch of lap-level strategy envs.
 
-`make_train(config)` -> pure `train(key, table=None)`: one jitted program (init, then a scan over updates),
-vmappable over seeds. For a host loop with progress between compiled chunks use `make_train_parts`.
+`make_train(config, env=None)` -> pure `train(key, env_params=None)`: one jitted program (init, then a scan
+over updates), vmappable over seeds. The env defaults to `StrategyEnv(config.env)`; any env with its API
+(reset/step, `obs_dim`, `race(policy, params)` for the greedy evaluation) trains the same way, which is how the
+tests prove this learner on probe envs. For a host loop with progress between chunks use `make_train_parts`.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from jaxrace.learn import ppo
 from jaxrace.learn.distributions import categorical
 from jaxrace.learn.networks import PitMLP
 from jaxrace.sim import strategy
+from jaxrace.sim.wrappers import AutoReset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,20 +97,20 @@ class Transition:
 @struct.dataclass
 class Runner:
     train_state: TrainState
-    env_state: strategy.StrategyState
+    env_state: Any
     obs: jax.Array
     key: jax.Array
-    table: strategy.LapTable
+    env_params: Any  # the env's traced params (StrategyParams: the lap table)
 
 
 def greedy_policy(network: PitMLP, params: Any):
     return lambda obs: jnp.argmax(network.apply(params, obs)[0], axis=-1)
 
 
-def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int = 1):
-    """(init(key, table) -> Runner, run(runner, n_updates) -> (Runner, metrics per update)).
+def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int = 1, env=None):
+    """(init(key, env_params) -> Runner, run(runner, n_updates) -> (Runner, metrics per update)).
 
-    `run` is pure; jit it with n_updates static. lr_axis: `init(key, table, lr_scale)` sets a per-run
+    `run` is pure; jit it with n_updates static. lr_axis: `init(key, env_params, lr_scale)` sets a per-run
     learning-rate factor (a number in the optimiser state), so learning rates can be vmapped like seeds.
     devices > 1: `run` splits the env batch over that many CPU host devices (`shard_map`; each steps and
     differentiates its own envs, one gradient all-reduce per minibatch) and trains what one device trains,
@@ -115,9 +118,11 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int
     stratified over `ppo.shuffle_blocks`, a multiple of `devices`).
     Metrics (each (n_updates,)): PPO losses, the mean reward per decision of the rollout, the mean T_total of
     races that finished during the rollout, and the greedy policy's T_total on the evaluation race (lap 0, full).
+    env: default `StrategyEnv(config.env)`; env_params default `env.default_params()` (the packaged table).
     """
     network = PitMLP(hidden=config.hidden)
-    env_config = config.env
+    env = strategy.StrategyEnv(config.env) if env is None else env
+    truncates = getattr(env, "truncates", True)
     optimizer = ppo.make_optimizer(config.ppo, config.num_updates, scalable=lr_axis)
     if config.advantage_norm not in ("batch", "minibatch"):
         raise ValueError(f"advantage_norm must be 'batch' or 'minibatch', got {config.advantage_norm!r}")
@@ -136,19 +141,17 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int
     def batch_sum(x):
         return x if axis is None else jax.lax.psum(x, axis)
 
-    def init(key: jax.Array, table: strategy.LapTable | None = None, lr_scale=None) -> Runner:
-        table = strategy.default_lap_table() if table is None else table
+    def init(key: jax.Array, env_params=None, lr_scale=None) -> Runner:
+        env_params = env.default_params() if env_params is None else env_params
         k_net, k_env, k_run = jax.random.split(key, 3)
-        params = network.init(k_net, jnp.zeros((env_config.obs_dim,), jnp.float32))
+        params = network.init(k_net, jnp.zeros((env.obs_dim,), jnp.float32))
         train_state = TrainState.create(apply_fn=network.apply, params=params, tx=optimizer)
         if lr_scale is not None:  # this run's learning rate = lr_scale x config.ppo.learning_rate
             if not lr_axis:
                 raise ValueError("lr_scale needs make_train_parts(config, lr_axis=True)")
             train_state = train_state.replace(opt_state=ppo.set_lr_scale(train_state.opt_state, lr_scale))
-        obs, env_state = jax.vmap(strategy.reset, in_axes=(0, None, None))(
-            jax.random.split(k_env, config.num_envs), table, env_config
-        )
-        return Runner(train_state, env_state, obs, k_run, table)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_env, config.num_envs), env_params)
+        return Runner(train_state, env_state, obs, k_run, env_params)
 
     def loss_fn(params, minibatch):
         transitions, advantages, returns = minibatch
@@ -159,10 +162,10 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int
             returns, dist.entropy(), loss_config, axis_name=axis,
         )
 
-    env_step = jax.vmap(strategy.step_auto_reset, in_axes=(0, 0, 0, None, None))
+    env_step = jax.vmap(AutoReset(env).step, in_axes=(0, 0, 0, None))
 
     def one_update(runner: Runner, _):
-        params, table = runner.train_state.params, runner.table
+        params, env_params = runner.train_state.params, runner.env_params
 
         def act(carry, _):
             env_state, obs, key = carry
@@ -172,19 +175,21 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int
             # per-env keys: a device's envs draw what they draw on one device
             action = jax.vmap(lambda row, k: categorical(row).sample(seed=k))(
                 logits, env_keys(k_act))
-            next_obs, env_state, reward, terminated, truncated, info = env_step(
-                env_keys(k_env), env_state, action, table, env_config
-            )
+            next_obs, env_state, reward, finished, info = env_step(env_keys(k_env), env_state, action, env_params)
+            terminated, truncated = info["terminated"], info["truncated"]
             transition = Transition(obs, action, dist.log_prob(action), value, reward, terminated, truncated)
-            finished = terminated | truncated
-            return (env_state, next_obs, key), (transition, finished, info["race_time"])
+            # V of a truncated episode's real last observation (an env that never truncates needs none)
+            final_value = network.apply(params, info["final_obs"])[1] if truncates else ()
+            return (env_state, next_obs, key), (transition, finished, info["race_time"], final_value)
 
-        (env_state, obs, key), (transitions, finished, race_time) = jax.lax.scan(
+        (env_state, obs, key), (transitions, finished, race_time, final_values) = jax.lax.scan(
             act, (runner.env_state, runner.obs, runner.key), None, length=config.num_steps
         )
         _, last_value = network.apply(params, obs)
-        # The race ends by termination only, so no truncation bootstrap values are needed.
-        next_values = ppo.bootstrap_values(transitions.value, last_value)
+        if truncates:
+            next_values = ppo.bootstrap_values(transitions.value, last_value, transitions.truncated, final_values)
+        else:
+            next_values = ppo.bootstrap_values(transitions.value, last_value)
         advantages, returns = ppo.gae(
             transitions.reward, transitions.value, next_values, transitions.terminated, transitions.truncated,
             gamma=config.ppo.gamma, lam=config.ppo.gae_lambda,
@@ -204,13 +209,13 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int
         train_state, losses = ppo.update(runner.train_state, batch, k_update, loss_fn, loss_config, axis_name=axis)
 
         races = batch_sum(jnp.sum(finished))
-        greedy = strategy.rollout(greedy_policy(network, train_state.params), table, env_config)
+        greedy = env.race(greedy_policy(network, train_state.params), env_params)
         metrics = dict(losses)
         metrics["mean_reward"] = batch_sum(jnp.sum(transitions.reward)) / transitions.reward.size / devices
         metrics["rollout_t_total"] = batch_sum(jnp.sum(jnp.where(finished, race_time, 0.0))) / jnp.maximum(races, 1)
         metrics["greedy_t_total"] = greedy.t_total
         metrics["greedy_dnf"] = greedy.dnf
-        return Runner(train_state, env_state, obs, key, table), metrics
+        return Runner(train_state, env_state, obs, key, env_params), metrics
 
     def run(runner: Runner, n_updates: int):
         return jax.lax.scan(one_update, runner, None, length=n_updates)
@@ -266,12 +271,12 @@ def shard_runner(runner: Runner, devices: int) -> Runner:
     return jax.device_put(runner, shardings)
 
 
-def make_train(config: PitTrainConfig):
-    """Pure `train(key, table=None) -> (Runner, metrics)`; jit and vmap it over seeds as you like."""
-    init, run = make_train_parts(config)
+def make_train(config: PitTrainConfig, env=None):
+    """Pure `train(key, env_params=None) -> (Runner, metrics)`; jit and vmap it over seeds as you like."""
+    init, run = make_train_parts(config, env=env)
 
-    def train(key: jax.Array, table: strategy.LapTable | None = None):
-        return run(init(key, table), config.num_updates)
+    def train(key: jax.Array, env_params=None):
+        return run(init(key, env_params), config.num_updates)
 
     return train
 

@@ -65,15 +65,16 @@ def train_and_compare(config, seeds: int = 8, seed: int = 0, table=None, callbac
     init_seeds = jax.jit(jax.vmap(init, in_axes=(0, None)))
     run_chunk = jax.jit(jax.vmap(lambda runner: run(runner, chunk)))
     compare = jax.jit(lambda params, table: pit_train.compare(config, params, table))
-    runner_shape = jax.eval_shape(init_seeds, keys, table)
-    lowered = [init_seeds.lower(keys, table), run_chunk.lower(runner_shape),
+    env_params = strategy.StrategyParams(table)
+    runner_shape = jax.eval_shape(init_seeds, keys, env_params)
+    lowered = [init_seeds.lower(keys, env_params), run_chunk.lower(runner_shape),
                compare.lower(runner_shape.train_state.params, table)]
     with ThreadPoolExecutor(len(lowered)) as pool:
         init_seeds, run_chunk, compare = pool.map(lambda program: program.compile(), lowered)
     compile_s = time.perf_counter() - start
 
     train_start = time.perf_counter()
-    runner = init_seeds(keys, table)
+    runner = init_seeds(keys, env_params)
     greedy, rewards = [], []
     loop.notify(callbacks, "on_start", config.num_updates, 0, [])
     for index in range(config.num_updates // chunk):

@@ -18,6 +18,7 @@ from jaxrace.learn import pit as pit_train
 from jaxrace.learn.distributed import gather, global_array, seed_keys, seed_mesh
 from jaxrace.learn.presets import driver_preset
 from jaxrace.race.report import mean_ci95
+from jaxrace.sim import strategy
 
 
 def _aggregate(values: dict) -> dict:
@@ -37,7 +38,8 @@ def sweep_pit(out: Path, *, seeds: int = 8, seed: int = 0, devices: int = 2, pre
     mesh = seed_mesh(runs, devices)
     start = time.perf_counter()
     init, run = pit_train.make_train_parts(config, lr_axis=True)
-    train = jax.jit(jax.vmap(lambda key, scale: run(init(key, table, scale), config.num_updates)))
+    env_params = strategy.StrategyParams(table)
+    train = jax.jit(jax.vmap(lambda key, scale: run(init(key, env_params, scale), config.num_updates)))
     keys = seed_keys(seed, seeds, mesh, repeat=len(rates))
     scales = np.repeat(np.asarray(rates, np.float32) / config.ppo.learning_rate, seeds)
     runner, metrics = train(keys, global_array(scales, mesh))

@@ -77,8 +77,9 @@ def race_phase(out: Path, *, driver: Path, pit: Path, versus: tuple | None = Non
     race_dir.mkdir(parents=True, exist_ok=True)
     report, text = hierarchical.race_report(driver, pit, [seed], 10, out=race_dir, gif=race_dir / "pit_lap.gif",
                                             figures=figures, table=table, versus=versus)
-    return {"dir": str(race_dir), "ranking": report["ranking"], "targets": report.get("targets"),
-            "t_total_s": {e["name"]: e["t_total_mean_s"] for e in report["entries"]},
+    return {"dir": str(race_dir), "ranking": list(report.ranking),
+            "targets": None if report.targets is None else report.targets.to_dict(),
+            "t_total_s": {e.name: e.t_total_mean_s for e in report.entries},
             "text": (race_dir / "race.md").read_text()}
 
 

@@ -76,7 +76,7 @@ def load_pair(driver: Path, pit: Path) -> Pair:
 def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, mode: str = "physical",
                         thresholds=race_eval.DEFAULT_THRESHOLDS, table: Path | None = None,
                         versus: tuple[Path, Path] | None = None, human: dict | None = None,
-                        pair: Pair | None = None, tables: Tables | None = None) -> dict:
+                        pair: Pair | None = None, tables: Tables | None = None) -> race_eval.RaceReport:
     """The single-car report (with the traces of the first track) of the pair (driver, pit) on `seeds`.
     pair, tables: already loaded (load_pair, resolve_tables) by a caller that needs them again."""
     start = time.perf_counter()
@@ -94,44 +94,36 @@ def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *,
         other = load_pair(*versus)
         if saved_track_config(other.meta) != track_cfg or other.meta["env"] != meta["env"]:
             raise ConfigError(f"--versus: {versus[0]} was trained on another kind of track or frame than {driver}")
-        entry = race_eval.Entry(VERSUS, "learned", PitStrategy.learned(laps), f"{versus[0]}.npz + {versus[1]}.npz")
+        entry = race_eval.Entry(race_eval.Kind.VERSUS, VERSUS, "learned", PitStrategy.learned(laps),
+                                f"{versus[0]}.npz + {versus[1]}.npz")
         other_logs = race_eval.race_entries([entry], seeds, track_cfg=track_cfg, mode=mode, laps=laps, **other.race,
                                             driver_table=tables.driver, expert_table=tables.expert)
         entries = entries + [dataclasses.replace(entry, driver="versus")]
         logs = {**logs, "versus": other_logs["learned"]}
     report = race_eval.summarise(entries, logs, seeds, laps, with_trace=True)
-    report.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": mode,
-                   "pit_reward": reward_mode, "driver_table": tables.driver_source,
-                   "expert_table": tables.expert_source, "wall_s": time.perf_counter() - start})
+    report = report.with_about(driver=str(driver) + ".npz", pit=str(pit) + ".npz", mode=mode, pit_reward=reward_mode,
+                               driver_table=tables.driver_source, expert_table=tables.expert_source,
+                               wall_s=time.perf_counter() - start)
     if human is not None:
-        report["human"] = human_record(human, laps)
+        report = dataclasses.replace(report, human=human_record(human, laps))
     return report
 
 
 def grid_report(driver: Path, pit: Path, seed: int, laps: int, cars: int, *, mode: str = "physical",
-                table: Path | None = None) -> dict:
-    """One race of `cars` cars from a grid (race_eval.race_grid) as plain data."""
+                table: Path | None = None) -> race_eval.GridReport:
+    """One race of `cars` cars from a grid (race_eval.race_grid)."""
     start = time.perf_counter()
     pair = load_pair(driver, pit)
     tables = resolve_tables(table, pit, mode)
     grid = race_eval.race_grid(seed, laps, cars, track_cfg=saved_track_config(pair.meta), mode=mode, **pair.race,
                                driver_table=tables.driver, expert_table=tables.expert)
-    grid.update({"driver": str(driver) + ".npz", "pit": str(pit) + ".npz", "mode": mode,
-                 "wall_s": time.perf_counter() - start})
-    return grid
+    return grid.with_about(driver=str(driver) + ".npz", pit=str(pit) + ".npz", mode=mode,
+                           wall_s=time.perf_counter() - start)
 
 
 def pit_lap_race(pair: Pair, tables: Tables, mode: str = "physical") -> dict:
     """The keyword arguments a pit-lap GIF of the pair needs (figures.pit_lap_gif(path, seed, laps, **these))."""
     return {**pair.race, "track_cfg": saved_track_config(pair.meta), "mode": mode, "driver_table": tables.driver}
-
-
-def without_traces(report: dict) -> dict:
-    """The --json object: everything but the per-race traces (they are in race.json)."""
-    slim = dict(report)
-    slim["entries"] = [{**e, "races": [{k: v for k, v in r.items() if k != "trace"} for r in e["races"]]}
-                       for e in report["entries"]]
-    return slim
 
 
 def human_record(human: dict, laps: int) -> dict:
@@ -143,57 +135,56 @@ def human_record(human: dict, laps: int) -> dict:
             "stops": sum(bool(r["pitted"]) for r in rows)}
 
 
-def report_text(report: dict) -> str:
-    seeds = report["seeds"]
-    lines = [f"hierarchical race: {report['laps']} laps, {report['mode']} resources, track"
+def report_text(report: race_eval.RaceReport) -> str:
+    seeds, about = report.seeds, report.about
+    lines = [f"hierarchical race: {report.laps} laps, {about['mode']} resources, track"
              f"{'s' if len(seeds) > 1 else ''} {seeds[0] if len(seeds) == 1 else f'{seeds[0]}-{seeds[-1]}'}",
-             f"  driver {report['driver']}  strategist {report['pit']} ({report['pit_reward']} reward)",
-             f"  lap tables: learned driver {report['driver_table']}; expert {report['expert_table']}", ""]
-    for row in (r for r in report["entries"] if not r["sweep"]):  # the sweep is ranked only
-        note = f" ({row['note']})" if row["note"] else ""
-        lines += [race_eval.lap_table_text(row["name"] + note, row["races"][0]), ""]
-    human = report.get("human")
-    if human is not None:
-        lines += [human_vs_model_text(human, report["entries"][0]["races"][0]), ""]
+             f"  driver {about['driver']}  strategist {about['pit']} ({about['pit_reward']} reward)",
+             f"  lap tables: learned driver {about['driver_table']}; expert {about['expert_table']}", ""]
+    for row in report.main_entries:  # the sweep is ranked only
+        note = f" ({row.note})" if row.note else ""
+        lines += [race_eval.lap_table_text(row.name + note, row.races[0]), ""]
+    if report.human is not None:
+        lines += [human_vs_model_text(report.human, report.entries[0].races[0]), ""]
     lines.append(race_eval.ranking_text(report))
     return "\n".join(lines)
 
 
-def human_vs_model_text(human: dict, model: dict) -> str:
+def human_vs_model_text(human: dict, model: race_eval.RaceRecord) -> str:
     """Human laps beside the hierarchical agent's on the same track (the paper's human comparison)."""
     lines = [f"human vs hierarchical agent  [track {human['seed']}]",
              "  lap   human      model     fuel h/m       tire h/m     pit h/m"]
-    model_laps = {r["lap"]: r for r in model["laps"]}
+    model_laps = {r.lap: r for r in model.laps}
     for r in human["laps"]:
         m = model_laps.get(r["lap"])
-        mt = f"{m['lap_time_s']:7.2f} s" if m else "      -  "
-        mf = f"{100 * m['fuel']:5.1f}%" if m else "    - "
-        mw = f"{100 * m['tire']:5.1f}%" if m else "    - "
-        mp = ("yes" if m["pit"] else "no") if m else "-"
+        mt = f"{m.lap_time_s:7.2f} s" if m else "      -  "
+        mf = f"{100 * m.fuel:5.1f}%" if m else "    - "
+        mw = f"{100 * m.tire:5.1f}%" if m else "    - "
+        mp = ("yes" if m.pit else "no") if m else "-"
         lines.append(f"  {r['lap']:>3}  {r['lap_time_s']:7.2f} s  {mt}  {100 * r['fuel']:5.1f}%/{mf}  "
                      f"{100 * r['tire']:5.1f}%/{mw}  {'yes' if r['pitted'] else 'no'}/{mp}")
     h = "DNF" if human["t_total_s"] is None else f"{human['t_total_s']:.2f} s"
-    m = "DNF" if model["t_total_s"] is None else f"{model['t_total_s']:.2f} s"
+    m = "DNF" if model.t_total_s is None else f"{model.t_total_s:.2f} s"
     lines.append(f"  T_total human {h} | model {m}")
     return "\n".join(lines)
 
 
-def write_report_files(out: Path, report: dict, text: str) -> None:
+def write_report_files(out: Path, report: race_eval.RaceReport, text: str) -> None:
     """race.json (compact, with the traces) and race.md."""
-    atomic_write_text(out / "race.json", json.dumps(report, separators=(",", ":"), default=float) + "\n")
+    atomic_write_text(out / "race.json", json.dumps(report.to_dict(), separators=(",", ":"), default=float) + "\n")
     atomic_write_text(out / "race.md", "# jaxrace race report\n\n```\n" + text + "\n```\n")
 
 
-def write_grid_files(out: Path, grid: dict, text: str) -> None:
-    atomic_write_text(out / "race.json", json.dumps(grid, indent=1, default=float) + "\n")
+def write_grid_files(out: Path, grid: race_eval.GridReport, text: str) -> None:
+    atomic_write_text(out / "race.json", json.dumps(grid.to_dict(), indent=1, default=float) + "\n")
     atomic_write_text(out / "race.md", "# jaxrace grid race\n\n```\n" + text + "\n```\n")
 
 
 def race_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, out: Path | None = None,
                 gif: Path | None = None, figures=None, mode: str = "physical", table: Path | None = None,
-                **report_options) -> tuple[dict, str]:
+                **report_options) -> tuple[race_eval.RaceReport, str]:
     """(report, text): hierarchical_report, and with `out` its files and plots, with `gif` the pit-lap GIF
-    (both drawn by `figures`; none without it). report["gif"] describes the GIF when one was written."""
+    (both drawn by `figures`; none without it). report.about["gif"] describes the GIF when one was written."""
     pair, tables = load_pair(driver, pit), resolve_tables(table, pit, mode)
     report = hierarchical_report(driver, pit, seeds, laps, mode=mode, table=table, pair=pair, tables=tables,
                                  **report_options)
@@ -203,5 +194,6 @@ def race_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, out: Pa
         if figures is not None:
             figures.race_plots(out, report)
     if gif is not None and figures is not None:
-        report["gif"] = figures.pit_lap_gif(Path(gif), seeds[0], laps, **pit_lap_race(pair, tables, mode))
+        report = report.with_about(gif=figures.pit_lap_gif(Path(gif), seeds[0], laps,
+                                                           **pit_lap_race(pair, tables, mode)))
     return report, text

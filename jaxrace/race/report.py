@@ -26,12 +26,27 @@ from jaxrace.sim.env import EnvConfig, RaceEnv
 
 HIERARCHICAL = "learned driver + learned strategist"
 DP_TRACK = "learned driver + DP plan for the track"
+
+
+class Kind:
+    """What an entry is. Comparisons, targets and plot styles key on the kind, never on the display name."""
+
+    HIERARCHICAL = "hierarchical"  # learned driver + learned strategist
+    DP_PLAN = "dp_plan"  # learned driver + the DP-optimal plan of its table
+    TRACK_DP = "track_dp"  # ... + the DP plan of the table scaled to each track (an oracle)
+    BEST_THRESHOLD = "best_threshold"  # learned driver + the best fixed threshold of its table
+    NEVER_PIT = "never_pit"
+    EXPERT = "expert"  # the scripted expert + the best threshold of its own table
+    THRESHOLD = "threshold"  # one threshold of the sweep
+    VERSUS = "versus"  # another driver + strategist pair
+    PLAN = "plan"  # a fixed plan (driver validation)
 TRACE_SECONDS = 0.8  # simulated seconds between the samples of fuel, tire, speed kept for the plots
 DEFAULT_THRESHOLDS = tuple(round(0.1 + 0.05 * i, 2) for i in range(9))  # 0.10 ... 0.50
 
 
 @dataclasses.dataclass(frozen=True)
 class Entry:
+    kind: str  # a Kind
     name: str
     driver: str  # "learned" or "expert"
     strategy: PitStrategy  # one strategist (no leading axes)
@@ -54,20 +69,20 @@ def lineup(laps: int, driver_table: strategy.LapTable, expert_table: strategy.La
     entries = []
     if learned_pit:
         label = "Eq. 5 reward" if reward_mode != "race_time" else "PPO on the lap table"
-        entries.append(Entry(HIERARCHICAL, "learned", PitStrategy.learned(laps), label))
+        entries.append(Entry(Kind.HIERARCHICAL, HIERARCHICAL, "learned", PitStrategy.learned(laps), label))
     entries += [
-        Entry("learned driver + DP-optimal plan", "learned", PitStrategy.fixed_plan(dp.plan),
+        Entry(Kind.DP_PLAN, "learned driver + DP-optimal plan", "learned", PitStrategy.fixed_plan(dp.plan),
               f"box on laps {[k + 1 for k, a in enumerate(plan) if a] or 'none'}"),
-        Entry("learned driver + best threshold", "learned", PitStrategy.threshold(theta, laps),
+        Entry(Kind.BEST_THRESHOLD, "learned driver + best threshold", "learned", PitStrategy.threshold(theta, laps),
               f"theta = {float(theta):.3f}"),
-        *([Entry(DP_TRACK, "learned", PitStrategy.never(laps), "table scaled to the track's length",
+        *([Entry(Kind.TRACK_DP, DP_TRACK, "learned", PitStrategy.never(laps), "table scaled to the track's length",
                  per_track=True)] if track_dp else []),
-        Entry("learned driver + never pit", "learned", PitStrategy.never(laps)),
-        Entry("expert driver + best threshold", "expert", PitStrategy.threshold(expert_theta, laps),
+        Entry(Kind.NEVER_PIT, "learned driver + never pit", "learned", PitStrategy.never(laps)),
+        Entry(Kind.EXPERT, "expert driver + best threshold", "expert", PitStrategy.threshold(expert_theta, laps),
               f"theta = {float(expert_theta):.3f} (expert's table)"),
     ]
-    entries += [Entry(f"learned driver + threshold {t:.2f}", "learned", PitStrategy.threshold(t, laps),
-                      f"theta = {t:.2f}", sweep=True) for t in thresholds]
+    entries += [Entry(Kind.THRESHOLD, f"learned driver + threshold {t:.2f}", "learned",
+                      PitStrategy.threshold(t, laps), f"theta = {t:.2f}", sweep=True) for t in thresholds]
     return entries
 
 
@@ -169,27 +184,161 @@ def outcome(log, t: int, e: int) -> str:
     return "timed out"
 
 
-def race_record(log, t: int, e: int, laps: int) -> dict:
-    """One race of car 0 as plain numbers: the paper's Table 1 rows and the totals."""
+# Typed results. Each has `to_dict()`, its JSON view (race.json, --json): the fields by name, in this order.
+@dataclasses.dataclass(frozen=True)
+class LapRow:
+    """One row of the paper's Table 1: a lap and the levels at its line."""
+
+    lap: int
+    lap_time_s: float
+    fuel: float
+    tire: float
+    pit: bool
+    box_called: bool
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class RaceRecord:
+    """One race of one car: its Table 1 and totals (t_total_s / t_drive_s None unless it finished)."""
+
+    seed: int
+    outcome: str  # finished | ran dry | crashed | timed out
+    t_total_s: float | None
+    t_drive_s: float | None
+    t_pit_s: float
+    stops: int
+    laps_done: int
+    race_time_s: float
+    laps: tuple[LapRow, ...]
+    trace: dict | None = None  # fuel, tire, speed ... over the race (the plots' data), kept for some races
+
+    def to_dict(self, traces: bool = True) -> dict:
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("laps", "trace")}
+        out["laps"] = [row.to_dict() for row in self.laps]
+        if traces and self.trace is not None:
+            out["trace"] = self.trace
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Paired:
+    """Entry b against entry a on the tracks both finished: mean T_total difference (b - a), and as % of a."""
+
+    tracks: int
+    mean_diff_s: float | None
+    pct: float | None
+    dnf_a: int
+    dnf_b: int
+    ci95_s: float | None = None
+
+    def to_dict(self) -> dict:
+        out = {"tracks": self.tracks, "mean_diff_s": self.mean_diff_s}
+        if self.tracks:
+            out["ci95_s"] = self.ci95_s
+        return {**out, "pct": self.pct, "dnf_a": self.dnf_a, "dnf_b": self.dnf_b}
+
+
+@dataclasses.dataclass(frozen=True)
+class Targets:
+    """The hierarchical agent against the references: within 2 % of learned driver + DP plan; ahead of every
+    fixed threshold (paired mean ahead, and no more races lost)."""
+
+    gap_to_dp_pct: float | None
+    within_2pct_of_dp: bool
+    gap_to_track_dp_pct: float | None
+    ahead_of_every_threshold: bool | None
+    ahead_of: dict  # threshold entry name -> ahead of it
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class EntryResult:
+    """One entry of a report over all its tracks: its races, aggregates and rank."""
+
+    kind: str
+    name: str
+    driver: str
+    note: str
+    sweep: bool
+    finished: int
+    dnf: int
+    t_total_mean_s: float | None
+    t_total_ci95_s: float | None
+    stops_mean: float
+    races: tuple[RaceRecord, ...]
+    rank: int = 0
+
+    def to_dict(self, traces: bool = True) -> dict:
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "races"}
+        out["races"] = [race.to_dict(traces) for race in self.races]
+        out["rank"] = out.pop("rank")
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class RaceReport:
+    """Entries raced on the same tracks, ranked; `vs_hierarchical` and `targets` when the hierarchical agent
+    leads the lineup. `about`: what was raced (exports, mode, tables, wall time ...), JSON fields as given."""
+
+    seeds: tuple[int, ...]
+    laps: int
+    entries: tuple[EntryResult, ...]
+    ranking: tuple[str, ...]  # entry names, best first
+    vs_hierarchical: dict | None = None  # entry name -> Paired
+    targets: Targets | None = None
+    about: dict = dataclasses.field(default_factory=dict)
+    human: dict | None = None  # a human's laps on the first track (jaxrace play)
+
+    def entry(self, kind: str) -> EntryResult:
+        return next(e for e in self.entries if e.kind == kind)
+
+    @property
+    def main_entries(self) -> tuple[EntryResult, ...]:
+        """All but the threshold sweep (which is ranked only)."""
+        return tuple(e for e in self.entries if not e.sweep)
+
+    def with_about(self, **about) -> RaceReport:
+        return dataclasses.replace(self, about={**self.about, **about})
+
+    def to_dict(self, traces: bool = True) -> dict:
+        out = {"seeds": list(self.seeds), "laps": self.laps,
+               "entries": [e.to_dict(traces) for e in self.entries], "ranking": list(self.ranking)}
+        if self.vs_hierarchical is not None:
+            out["vs_hierarchical"] = {name: v.to_dict() for name, v in self.vs_hierarchical.items()}
+            out["targets"] = self.targets.to_dict()
+        out.update(self.about)
+        if self.human is not None:
+            out["human"] = self.human
+        return out
+
+
+def race_record(log, t: int, e: int, laps: int, seed: int) -> RaceRecord:
+    """One race of car 0 of the log: the paper's Table 1 rows and the totals."""
     done = int(log.laps_done[t, e, 0])
-    rows = [{"lap": k + 1, "lap_time_s": round(float(log.lap_time[t, e, 0, k]), 3),
-             "fuel": round(float(log.fuel_at_line[t, e, 0, k]), 4),
-             "tire": round(float(log.tire_at_line[t, e, 0, k]), 4),
-             "pit": bool(log.pitted[t, e, 0, k]), "box_called": bool(log.box_called[t, e, 0, k])}
-            for k in range(min(done, laps))]
+    rows = tuple(LapRow(lap=k + 1, lap_time_s=round(float(log.lap_time[t, e, 0, k]), 3),
+                        fuel=round(float(log.fuel_at_line[t, e, 0, k]), 4),
+                        tire=round(float(log.tire_at_line[t, e, 0, k]), 4),
+                        pit=bool(log.pitted[t, e, 0, k]), box_called=bool(log.box_called[t, e, 0, k]))
+                 for k in range(min(done, laps)))
     finished = bool(log.finished[t, e, 0])
     total = float(log.race_time[t, e, 0])
     pit = float(log.pit_time[t, e, 0])
-    return {
-        "outcome": outcome(log, t, e),
-        "t_total_s": round(total, 3) if finished else None,
-        "t_drive_s": round(total - pit, 3) if finished else None,
-        "t_pit_s": round(pit, 3),
-        "stops": int(log.stops[t, e, 0]),
-        "laps_done": done,
-        "race_time_s": round(total, 3),
-        "laps": rows,
-    }
+    return RaceRecord(
+        seed=int(seed),
+        outcome=outcome(log, t, e),
+        t_total_s=round(total, 3) if finished else None,
+        t_drive_s=round(total - pit, 3) if finished else None,
+        t_pit_s=round(pit, 3),
+        stops=int(log.stops[t, e, 0]),
+        laps_done=done,
+        race_time_s=round(total, 3),
+        laps=rows,
+    )
 
 
 def trace_record(log, t: int, e: int) -> dict:
@@ -201,8 +350,8 @@ def trace_record(log, t: int, e: int) -> dict:
     return {k: values(v) for k, v in log.trace.items() if k != "chunks"}
 
 
-def summarise(entries: list[Entry], logs: dict, seeds, laps: int, *, with_trace: bool = False) -> dict:
-    """The report as plain data: per entry its races, aggregates, rank; and the issue's targets."""
+def summarise(entries: list[Entry], logs: dict, seeds, laps: int, *, with_trace: bool = False) -> RaceReport:
+    """The report: per entry its races, aggregates, rank; and the targets when the hierarchical agent leads."""
     rows = []
     position = {kind: 0 for kind in logs}
     for entry in entries:
@@ -210,114 +359,147 @@ def summarise(entries: list[Entry], logs: dict, seeds, laps: int, *, with_trace:
         position[entry.driver] += 1
         races = []
         for t, seed in enumerate(seeds):
-            record = {"seed": int(seed), **race_record(log, t, e, laps)}
+            record = race_record(log, t, e, laps, seed)
             if with_trace and not entry.sweep and t == 0:  # the plots draw the main entries on the first track
-                record["trace"] = trace_record(log, t, e)
+                record = dataclasses.replace(record, trace=trace_record(log, t, e))
             races.append(record)
-        totals = [r["t_total_s"] for r in races]
+        totals = [r.t_total_s for r in races]
         mean, ci = mean_ci95(totals)
-        rows.append({
-            "name": entry.name, "driver": entry.driver, "note": entry.note, "sweep": entry.sweep,
-            "finished": sum(t is not None for t in totals), "dnf": sum(t is None for t in totals),
-            "t_total_mean_s": mean, "t_total_ci95_s": ci,
-            "stops_mean": float(np.mean([r["stops"] for r in races])),
-            "races": races,
-        })
-    ranked = sorted(range(len(rows)), key=lambda i: (rows[i]["dnf"], rows[i]["t_total_mean_s"] or math.inf))
+        rows.append(EntryResult(
+            kind=entry.kind, name=entry.name, driver=entry.driver, note=entry.note, sweep=entry.sweep,
+            finished=sum(t is not None for t in totals), dnf=sum(t is None for t in totals),
+            t_total_mean_s=mean, t_total_ci95_s=ci, stops_mean=float(np.mean([r.stops for r in races])),
+            races=tuple(races),
+        ))
+    ranked = sorted(range(len(rows)), key=lambda i: (rows[i].dnf, rows[i].t_total_mean_s or math.inf))
     for rank, i in enumerate(ranked, 1):
-        rows[i]["rank"] = rank
-    report = {"seeds": [int(s) for s in seeds], "laps": laps, "entries": rows,
-              "ranking": [rows[i]["name"] for i in ranked]}
-    if rows and rows[0]["name"] == HIERARCHICAL:
-        report["vs_hierarchical"] = {r["name"]: paired(rows[0], r) for r in rows[1:]}
-        report["targets"] = targets(rows, report["vs_hierarchical"])
+        rows[i] = dataclasses.replace(rows[i], rank=rank)
+    report = RaceReport(seeds=tuple(int(s) for s in seeds), laps=laps, entries=tuple(rows),
+                        ranking=tuple(rows[i].name for i in ranked))
+    if rows and rows[0].kind == Kind.HIERARCHICAL:
+        vs = {r.name: paired(rows[0], r) for r in rows[1:]}
+        report = dataclasses.replace(report, vs_hierarchical=vs, targets=targets(rows, vs))
     return report
 
 
-def paired(a: dict, b: dict) -> dict:
+def paired(a: EntryResult, b: EntryResult) -> Paired:
     """b against a on the tracks both finished: mean difference of T_total (b - a), and as % of a."""
-    both = [(x["t_total_s"], y["t_total_s"]) for x, y in zip(a["races"], b["races"])
-            if x["t_total_s"] is not None and y["t_total_s"] is not None]
+    both = [(x.t_total_s, y.t_total_s) for x, y in zip(a.races, b.races)
+            if x.t_total_s is not None and y.t_total_s is not None]
     if not both:
-        return {"tracks": 0, "mean_diff_s": None, "pct": None, "dnf_a": a["dnf"], "dnf_b": b["dnf"]}
+        return Paired(tracks=0, mean_diff_s=None, pct=None, dnf_a=a.dnf, dnf_b=b.dnf)
     diff = [y - x for x, y in both]
     mean_a = float(np.mean([x for x, _ in both]))
     mean, ci = mean_ci95(diff)
-    return {"tracks": len(both), "mean_diff_s": mean, "ci95_s": ci, "pct": 100.0 * mean / mean_a,
-            "dnf_a": a["dnf"], "dnf_b": b["dnf"]}
+    return Paired(tracks=len(both), mean_diff_s=mean, ci95_s=ci, pct=100.0 * mean / mean_a, dnf_a=a.dnf,
+                  dnf_b=b.dnf)
 
 
-def targets(rows: list[dict], vs: dict) -> dict:
-    """The issue's targets: within 2 % of learned driver + DP plan; ahead of every fixed threshold (paired mean
-    ahead, and no more races lost)."""
-    dp = vs.get("learned driver + DP-optimal plan", {})
+def targets(rows: list[EntryResult], vs: dict) -> Targets:
+    """The targets of the hierarchical agent (rows[0]) from its paired comparisons `vs` (name -> Paired)."""
+    by_kind = {r.kind: vs.get(r.name) for r in rows[1:]}
+    dp, track_dp = by_kind.get(Kind.DP_PLAN), by_kind.get(Kind.TRACK_DP)
     # T_total of the hierarchical agent relative to DP: minus the paired difference (DP - hierarchical)
-    gap = None if dp.get("pct") is None else -dp["pct"]
-    thresholds = {name: v for name, v in vs.items() if "threshold" in name and name.startswith("learned driver")}
-    ahead = {name: (v["dnf_a"] <= v["dnf_b"]) and (v["mean_diff_s"] is None or v["mean_diff_s"] >= 0)
+    gap = None if dp is None or dp.pct is None else -dp.pct
+    thresholds = {r.name: vs[r.name] for r in rows[1:] if r.kind in (Kind.BEST_THRESHOLD, Kind.THRESHOLD)}
+    ahead = {name: (v.dnf_a <= v.dnf_b) and (v.mean_diff_s is None or v.mean_diff_s >= 0)
              for name, v in thresholds.items()}
-    track_dp = vs.get(DP_TRACK, {})
-    return {"gap_to_dp_pct": gap, "within_2pct_of_dp": gap is not None and gap <= 2.0,
-            "gap_to_track_dp_pct": None if track_dp.get("pct") is None else -track_dp["pct"],
-            "ahead_of_every_threshold": all(ahead.values()) if ahead else None, "ahead_of": ahead}
+    return Targets(gap_to_dp_pct=gap, within_2pct_of_dp=gap is not None and gap <= 2.0,
+                   gap_to_track_dp_pct=None if track_dp is None or track_dp.pct is None else -track_dp.pct,
+                   ahead_of_every_threshold=all(ahead.values()) if ahead else None, ahead_of=ahead)
 
 
 # ------------------------------------------------------------------------------------------------- text
-def lap_table_text(name: str, race: dict) -> str:
+def lap_table_text(name: str, race: RaceRecord) -> str:
     """The paper's Table 1 for one race."""
-    lines = [f"{name}  [track {race['seed']}]",
+    lines = [f"{name}  [track {race.seed}]",
              "  lap   lap time    fuel    tire   pit"]
-    for r in race["laps"]:
-        pit = "yes" if r["pit"] else "no"
-        lines.append(f"  {r['lap']:>3}   {r['lap_time_s']:7.2f} s  {100 * r['fuel']:5.1f}%  "
-                     f"{100 * r['tire']:5.1f}%   {pit}")
-    if race["t_total_s"] is not None:
-        lines.append(f"  T_total {race['t_total_s']:.2f} s = T_drive {race['t_drive_s']:.2f} s + T_pit "
-                     f"{race['t_pit_s']:.2f} s ({race['stops']} stops)")
+    for r in race.laps:
+        pit = "yes" if r.pit else "no"
+        lines.append(f"  {r.lap:>3}   {r.lap_time_s:7.2f} s  {100 * r.fuel:5.1f}%  "
+                     f"{100 * r.tire:5.1f}%   {pit}")
+    if race.t_total_s is not None:
+        lines.append(f"  T_total {race.t_total_s:.2f} s = T_drive {race.t_drive_s:.2f} s + T_pit "
+                     f"{race.t_pit_s:.2f} s ({race.stops} stops)")
     else:
-        lines.append(f"  DNF: {race['outcome']} after {race['laps_done']} laps ({race['race_time_s']:.1f} s)")
+        lines.append(f"  DNF: {race.outcome} after {race.laps_done} laps ({race.race_time_s:.1f} s)")
     return "\n".join(lines)
 
 
-def ranking_text(report: dict) -> str:
-    n = len(report["seeds"])
+def ranking_text(report: RaceReport) -> str:
+    n = len(report.seeds)
     many = n > 1
-    head = f"ranking on {n} track{'s' if many else ''} x {report['laps']} laps (T_total, simulated s)"
+    head = f"ranking on {n} track{'s' if many else ''} x {report.laps} laps (T_total, simulated s)"
     lines = [head, f"  {'#':>2}  {'entry':<40} {'finished':>8}  {'T_total':>18}  {'stops':>5}  {'vs hierarchical':>16}"]
-    vs = report.get("vs_hierarchical", {})
-    for name in report["ranking"]:
-        row = next(r for r in report["entries"] if r["name"] == name)
-        mean, ci = row["t_total_mean_s"], row["t_total_ci95_s"]
+    vs = report.vs_hierarchical or {}
+    for name in report.ranking:
+        row = next(r for r in report.entries if r.name == name)
+        mean, ci = row.t_total_mean_s, row.t_total_ci95_s
         if mean is None:
             total = "DNF"
         else:
             total = f"{mean:8.2f} +- {ci:5.2f}" if (many and ci is not None) else f"{mean:8.2f}"
-        delta = vs.get(name, {})
-        d = "" if not delta or delta.get("mean_diff_s") is None else f"{delta['mean_diff_s']:+8.2f} s"
-        lines.append(f"  {row['rank']:>2}  {name:<40} {row['finished']:>4}/{n:<3}  {total:>18}  "
-                     f"{row['stops_mean']:5.2f}  {d:>16}")
-    t = report.get("targets")
+        delta = vs.get(name)
+        d = "" if delta is None or delta.mean_diff_s is None else f"{delta.mean_diff_s:+8.2f} s"
+        lines.append(f"  {row.rank:>2}  {name:<40} {row.finished:>4}/{n:<3}  {total:>18}  "
+                     f"{row.stops_mean:5.2f}  {d:>16}")
+    t = report.targets
     if t:
-        gap = "n/a" if t["gap_to_dp_pct"] is None else f"{t['gap_to_dp_pct']:+.2f} %"
-        if t.get("gap_to_track_dp_pct") is not None:
-            lines.append(f"  hierarchical vs learned driver + DP plan for the track: {t['gap_to_track_dp_pct']:+.2f} %")
+        gap = "n/a" if t.gap_to_dp_pct is None else f"{t.gap_to_dp_pct:+.2f} %"
+        if t.gap_to_track_dp_pct is not None:
+            lines.append(f"  hierarchical vs learned driver + DP plan for the track: {t.gap_to_track_dp_pct:+.2f} %")
         lines.append(f"  hierarchical vs learned driver + DP plan: {gap} (target <= +2 %: "
-                     f"{'met' if t['within_2pct_of_dp'] else 'not met'}); beaten by no fixed threshold: "
-                     f"{'yes' if t['ahead_of_every_threshold'] else 'no'}")
+                     f"{'met' if t.within_2pct_of_dp else 'not met'}); beaten by no fixed threshold: "
+                     f"{'yes' if t.ahead_of_every_threshold else 'no'}")
     return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------------------- grid race
 def grid_lineup(cars: int, laps: int, driver_table, expert_table) -> list[Entry]:
     """Grid order: the hierarchical agent on pole, then the expert, then the learned driver's baselines."""
-    main = {e.name: e for e in lineup(laps, driver_table, expert_table, learned_pit=True, thresholds=())}
-    order = (HIERARCHICAL, "expert driver + best threshold", "learned driver + DP-optimal plan",
-             "learned driver + best threshold")
-    return [main[name] for name in order[:cars]]
+    main = {e.kind: e for e in lineup(laps, driver_table, expert_table, learned_pit=True, thresholds=())}
+    order = (Kind.HIERARCHICAL, Kind.EXPERT, Kind.DP_PLAN, Kind.BEST_THRESHOLD)
+    return [main[kind] for kind in order[:cars]]
+
+
+@dataclasses.dataclass(frozen=True)
+class GridCar:
+    """One car of a grid race: its entry, finishing position, gap to the winner and its race."""
+
+    car: int
+    kind: str
+    name: str
+    note: str
+    driver: str
+    position: int
+    gap_s: float | None
+    race: RaceRecord
+
+    def to_dict(self) -> dict:
+        race = self.race.to_dict()
+        del race["seed"]
+        return {"car": self.car, "kind": self.kind, "name": self.name, "note": self.note, "driver": self.driver,
+                "position": self.position, "gap_s": self.gap_s, **race}
+
+
+@dataclasses.dataclass(frozen=True)
+class GridReport:
+    seed: int
+    laps: int
+    cars: int
+    entries: tuple[GridCar, ...]  # by finishing position
+    about: dict = dataclasses.field(default_factory=dict)
+
+    def with_about(self, **about) -> GridReport:
+        return dataclasses.replace(self, about={**self.about, **about})
+
+    def to_dict(self) -> dict:
+        return {"seed": self.seed, "laps": self.laps, "cars": self.cars,
+                "entries": [c.to_dict() for c in self.entries], **self.about}
 
 
 def race_grid(seed: int, laps: int, cars: int, *, track_cfg, mode: str, actor, actor_params, driver_env: dict,
-              pit_net, pit_params, driver_table, expert_table, pit_obs_dim: int = 3) -> dict:
+              pit_net, pit_params, driver_table, expert_table, pit_obs_dim: int = 3) -> GridReport:
     """One race of `cars` cars on one track from a grid, with contact. Every car decides at the learned
     driver's rate (its action repeat), the expert included."""
     entries = grid_lineup(cars, laps, driver_table, expert_table)
@@ -337,12 +519,12 @@ def race_grid(seed: int, laps: int, cars: int, *, track_cfg, mode: str, actor, a
     rows = []
     for c, entry in enumerate(entries):
         one = car_view(log, c)
-        record = race_record(one, 0, 0, laps)
-        record["trace"] = trace_record(one, 0, 0)
-        rows.append({"car": c, "name": entry.name, "note": entry.note, "driver": entry.driver,
-                     "position": int(log.position[c]), "gap_s": None if finish[c] is None or winner is None
-                     else round(finish[c] - winner, 3), **record})
-    return {"seed": seed, "laps": laps, "cars": cars, "entries": sorted(rows, key=lambda r: r["position"])}
+        record = dataclasses.replace(race_record(one, 0, 0, laps, seed), trace=trace_record(one, 0, 0))
+        rows.append(GridCar(car=c, kind=entry.kind, name=entry.name, note=entry.note, driver=entry.driver,
+                            position=int(log.position[c]),
+                            gap_s=None if finish[c] is None or winner is None else round(finish[c] - winner, 3),
+                            race=record))
+    return GridReport(seed=seed, laps=laps, cars=cars, entries=tuple(sorted(rows, key=lambda r: r.position)))
 
 
 def car_view(log: hierarchy.RaceLog, c: int) -> hierarchy.RaceLog:
@@ -354,17 +536,17 @@ def car_view(log: hierarchy.RaceLog, c: int) -> hierarchy.RaceLog:
     return log.replace(**per_car, trace=trace)
 
 
-def grid_text(grid: dict) -> str:
-    lines = [f"grid race: {grid['cars']} cars, {grid['laps']} laps, track {grid['seed']} (contact on)", "",
+def grid_text(grid: GridReport) -> str:
+    lines = [f"grid race: {grid.cars} cars, {grid.laps} laps, track {grid.seed} (contact on)", "",
              f"  {'pos':>3}  {'car':>3}  {'entry':<40} {'T_total':>9}  {'gap':>8}  {'stops':>5}  outcome"]
-    for r in grid["entries"]:
-        total = "DNF" if r["t_total_s"] is None else f"{r['t_total_s']:.2f}"
-        gap = "" if r["gap_s"] is None else ("leader" if r["gap_s"] == 0 else f"+{r['gap_s']:.2f}")
-        lines.append(f"  {r['position']:>3}  {r['car']:>3}  {r['name']:<40} {total:>9}  {gap:>8}  {r['stops']:>5}  "
-                     f"{r['outcome']} ({r['laps_done']} laps)")
+    for r in grid.entries:
+        total = "DNF" if r.race.t_total_s is None else f"{r.race.t_total_s:.2f}"
+        gap = "" if r.gap_s is None else ("leader" if r.gap_s == 0 else f"+{r.gap_s:.2f}")
+        lines.append(f"  {r.position:>3}  {r.car:>3}  {r.name:<40} {total:>9}  {gap:>8}  {r.race.stops:>5}  "
+                     f"{r.race.outcome} ({r.race.laps_done} laps)")
     lines.append("")
-    for r in grid["entries"]:
-        lines += [lap_table_text(f"car {r['car']}: {r['name']}", {**r, "seed": grid["seed"]}), ""]
+    for r in grid.entries:
+        lines += [lap_table_text(f"car {r.car}: {r.name}", r.race), ""]
     return "\n".join(lines).rstrip()
 
 
@@ -378,10 +560,10 @@ def race_plan(driver_stem, seeds, laps: int = VALIDATION_LAPS, table: strategy.L
     table = strategy.default_lap_table() if table is None else table
     actor, actor_params, meta = load_driver(driver_stem)
     plan = strategy.dp_optimum(table, strategy.StrategyConfig(race_laps=laps)).plan
-    entries = [Entry("plan", "learned", PitStrategy.fixed_plan(plan))]
+    entries = [Entry(Kind.PLAN, "plan", "learned", PitStrategy.fixed_plan(plan))]
     logs = race_entries(entries, seeds, track_cfg=saved_track_config(meta), mode="physical", laps=laps,
                         actor=actor, actor_params=actor_params, driver_env=meta["env"], driver_table=table,
                         expert_table=table)
-    races = summarise(entries, logs, seeds, laps)["entries"][0]
-    return {"finished": races["finished"], "t_total_s": [r["t_total_s"] for r in races["races"]],
+    races = summarise(entries, logs, seeds, laps).entries[0]
+    return {"finished": races.finished, "t_total_s": [r.t_total_s for r in races.races],
             "plan": [int(a) for a in np.asarray(plan)]}

@@ -1,4 +1,5 @@
-"""Lap-level race strategy: the lap table, a stateless strategy env, the exact DP optimum, baselines.
+"""Lap-level race strategy: the lap table, the strategy env (`StrategyEnv`, RaceEnv's API, the table as its
+params), the exact DP optimum, baselines.
 
 One env step is one lap. The strategist decides at the pit entry near the end of the lap; a stop is served
 before the line, so that lap costs pit_time + pit_loss more and the next lap starts full (fuel = tire = 1).
@@ -268,49 +269,85 @@ def paper_reward(action: jax.Array, fuel: jax.Array, tire: jax.Array, swapped: b
     return jnp.where((action == second) & fresh, -40.0, reward)
 
 
-def step(
-    key: jax.Array, state: StrategyState, action: jax.Array, table: LapTable, config: StrategyConfig
-) -> tuple[jax.Array, StrategyState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
-    """Drive one lap with `action` decided at its pit entry.
+@struct.dataclass
+class StrategyParams:
+    """The lap-level env's traced parameters: the lap table it races on."""
 
-    Returns (obs, state, reward, terminated, truncated, info); info["lap_seconds"] is the clock added.
-    A race always ends by termination (flag or DNF), so truncated is always False here.
+    table: LapTable
+
+
+class StrategyEnv:
+    """The lap-level race with RaceEnv's API: `reset(key, params)`, `step(key, state, action, params)` ->
+    (obs, state, reward, done, info) with info["terminated"] / info["truncated"]; one env step is one lap.
+
+    A race ends by termination only (the flag or a DNF), so it never truncates (`truncates = False`: trainers
+    need no bootstrap from a pre-reset observation). Wrap it in `sim.wrappers.AutoReset` for training.
     """
-    del key  # the lap model is deterministic
-    lap_time, fuel_used, tire_used = lap_outcome(state, table)
-    dnf = state.fuel < fuel_used
-    box = (action == BOX) & ~dnf
-    lap_seconds = jnp.where(dnf, config.dnf_penalty_s, lap_time + box * table.stop_cost)
-    fuel_at_entry = jnp.maximum(state.fuel - fuel_used, 0.0)
-    tire_at_entry = jnp.maximum(state.tire - tire_used, 0.0)
-    lap = state.lap + 1
-    next_state = StrategyState(
-        lap=lap,
-        fuel=jnp.where(box, 1.0, fuel_at_entry),
-        tire=jnp.where(box, 1.0, tire_at_entry),
-        race_time=state.race_time + lap_seconds,
-        stops=state.stops + box.astype(jnp.int32),
-        dnf=dnf,
-        scale=state.scale,
-    )
-    if config.reward_mode == "race_time":
-        reward = -(lap_seconds - jnp.min(table.lap_time) * state.scale) / config.reward_scale_s
-    else:
-        reward = paper_reward(action, fuel_at_entry, tire_at_entry, swapped=config.reward_mode == "paper_prose")
-    terminated = dnf | (lap >= config.race_laps)
-    info = {"lap_seconds": lap_seconds, "race_time": next_state.race_time, "dnf": dnf}
-    obs = observe(next_state, table, config)
-    return obs, next_state, reward.astype(jnp.float32), terminated, jnp.zeros_like(terminated), info
 
+    truncates = False
 
-def step_auto_reset(key, state, action, table, config):
-    """`step`, then a fresh race wherever the episode ended (the info still describes the ended one)."""
-    k_step, k_reset = jax.random.split(key)
-    obs, next_state, reward, terminated, truncated, info = step(k_step, state, action, table, config)
-    reset_obs, reset_state = reset(k_reset, table, config)
-    done = terminated | truncated
-    next_state = jax.tree_util.tree_map(lambda r, s: jnp.where(done, r, s), reset_state, next_state)
-    return jnp.where(done, reset_obs, obs), next_state, reward, terminated, truncated, info
+    def __init__(self, config: StrategyConfig = StrategyConfig()):
+        self.config = config
+
+    @property
+    def obs_dim(self) -> int:
+        return self.config.obs_dim
+
+    def default_params(self, table: LapTable | None = None) -> StrategyParams:
+        return StrategyParams(table=default_lap_table() if table is None else table)
+
+    def observe(self, state: StrategyState, params: StrategyParams) -> jax.Array:
+        return observe(state, params.table, self.config)
+
+    def reset(self, key: jax.Array, params: StrategyParams) -> tuple[jax.Array, StrategyState]:
+        config = self.config
+        k_start, k_scale = jax.random.split(key)
+        lo, hi = config.length_scale
+        scale = jax.random.uniform(k_scale, minval=lo, maxval=hi) if hi > lo else lo
+        if config.random_starts:
+            k_lap, k_fuel, k_tire = jax.random.split(k_start, 3)
+            state = start_state(
+                fuel=jax.random.uniform(k_fuel, minval=0.2, maxval=1.0),
+                tire=jax.random.uniform(k_tire, minval=0.1, maxval=1.0),
+                lap=jax.random.randint(k_lap, (), 0, config.race_laps),
+                scale=scale,
+            )
+        else:
+            state = start_state(scale=scale)
+        return self.observe(state, params), state
+
+    def step(self, key: jax.Array, state: StrategyState, action: jax.Array, params: StrategyParams):
+        """Drive one lap with `action` decided at its pit entry; info["lap_seconds"] is the clock added."""
+        del key  # the lap model is deterministic
+        config, table = self.config, params.table
+        lap_time, fuel_used, tire_used = lap_outcome(state, table)
+        dnf = state.fuel < fuel_used
+        box = (action == BOX) & ~dnf
+        lap_seconds = jnp.where(dnf, config.dnf_penalty_s, lap_time + box * table.stop_cost)
+        fuel_at_entry = jnp.maximum(state.fuel - fuel_used, 0.0)
+        tire_at_entry = jnp.maximum(state.tire - tire_used, 0.0)
+        lap = state.lap + 1
+        next_state = StrategyState(
+            lap=lap,
+            fuel=jnp.where(box, 1.0, fuel_at_entry),
+            tire=jnp.where(box, 1.0, tire_at_entry),
+            race_time=state.race_time + lap_seconds,
+            stops=state.stops + box.astype(jnp.int32),
+            dnf=dnf,
+            scale=state.scale,
+        )
+        if config.reward_mode == "race_time":
+            reward = -(lap_seconds - jnp.min(table.lap_time) * state.scale) / config.reward_scale_s
+        else:
+            reward = paper_reward(action, fuel_at_entry, tire_at_entry, swapped=config.reward_mode == "paper_prose")
+        terminated = dnf | (lap >= config.race_laps)
+        info = {"lap_seconds": lap_seconds, "race_time": next_state.race_time, "dnf": dnf,
+                "terminated": terminated, "truncated": jnp.zeros_like(terminated)}
+        return self.observe(next_state, params), next_state, reward.astype(jnp.float32), terminated, info
+
+    def race(self, policy, params: StrategyParams, state: StrategyState | None = None) -> RaceResult:
+        """The evaluation race (default: lap 0, full) with `policy(obs) -> action`; deterministic."""
+        return rollout(policy, params.table, self.config, state)
 
 
 # ------------------------------------------------------------------------------------------- evaluation
@@ -326,11 +363,12 @@ class RaceResult:
 def rollout(policy, table: LapTable, config: StrategyConfig, state: StrategyState | None = None) -> RaceResult:
     """Race from `state` (default: lap 0, full) with `policy(obs) -> action`; deterministic."""
     state = start_state() if state is None else state
+    env, params = StrategyEnv(config), StrategyParams(table)
 
     def lap(carry, _):
         state, over = carry
         action = jnp.where(over, STAY_OUT, policy(observe(state, table, config)))
-        _, next_state, _, terminated, _, info = step(jax.random.PRNGKey(0), state, action, table, config)
+        _, next_state, _, terminated, info = env.step(jax.random.PRNGKey(0), state, action, params)
         next_state = jax.tree_util.tree_map(lambda old, new: jnp.where(over, old, new), state, next_state)
         return (next_state, over | terminated), (action, jnp.where(over, 0.0, info["lap_seconds"]))
 
@@ -438,10 +476,11 @@ def dp_optimum(table: LapTable, config: StrategyConfig, fuel0=1.0, tire0=1.0) ->
 def plan_policy_result(plan: jax.Array, table: LapTable, config: StrategyConfig) -> RaceResult:
     """Race an open-loop plan (N,) through the env (checks the DP's bookkeeping against the env)."""
     state = start_state()
+    env, params = StrategyEnv(config), StrategyParams(table)
 
     def lap(carry, action):
         state, over = carry
-        _, nxt, _, terminated, _, info = step(jax.random.PRNGKey(0), state, action, table, config)
+        _, nxt, _, terminated, info = env.step(jax.random.PRNGKey(0), state, action, params)
         nxt = jax.tree_util.tree_map(lambda old, new: jnp.where(over, old, new), state, nxt)
         return (nxt, over | terminated), jnp.where(over, 0.0, info["lap_seconds"])
 

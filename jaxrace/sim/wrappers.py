@@ -15,8 +15,10 @@ def tree_select(pred, on_true, on_false):
 class AutoReset:
     """Start a new episode in the same step that ends one; the returned obs/state are the new episode's.
 
-    The finished episode's last info is what `step` returns. Resets should be cheap: use a track pool
-    (`RaceEnv.with_track_pool`) so a reset gathers a stored track instead of generating one.
+    The finished episode's last info is what `step` returns, plus info["final_obs"], its last observation
+    (before the reset). The one auto-reset of every env here: the car race and the lap-level strategy env.
+    Resets should be cheap: use a track pool (`RaceEnv.with_track_pool`) so a reset gathers a stored track
+    instead of generating one.
     """
 
     def __init__(self, env):
@@ -31,8 +33,8 @@ class AutoReset:
     def step(self, key, state, action, params):
         k_step, k_reset = jax.random.split(key)
         obs, state, reward, done, info = self.env.step(k_step, state, action, params)
-        # What a truncated episode's value bootstrap needs: the features of its real last observation.
-        info = {**info, "final_features": obs.features}
+        # What a truncated episode's value bootstrap needs: its real last observation.
+        info = {**info, "final_obs": obs}
         obs_reset, state_reset = self.env.reset(k_reset, params)
         obs = tree_select(done, obs_reset, obs)
         state = tree_select(done, state_reset, state)

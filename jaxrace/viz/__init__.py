@@ -20,7 +20,7 @@ class Figures:
 
         write_reward_curves(path, pit_rewards, driver_history)
 
-    def race_plots(self, out, report: dict) -> None:
+    def race_plots(self, out, report) -> None:
         from jaxrace.viz.plots import write_race_lap_times, write_race_resources
 
         write_race_lap_times(out / "race_lap_times.png", report)

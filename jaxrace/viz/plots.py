@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from jaxrace.race.report import Kind, RaceReport
 from jaxrace.sim import render
 
 
@@ -70,21 +71,17 @@ def write_training_curve(path, history: list[dict]) -> None:
 
 
 # ------------------------------------------------------------------------------------------ race reports
-_STYLE = {  # colour, marker, line style: entries that drive the same race overlap, the styles keep each visible
-    "learned driver + learned strategist": ("tab:red", "o", "-"),
-    "learned driver + DP-optimal plan": ("black", "s", "--"),
-    "learned driver + DP plan for the track": ("tab:purple", "v", ":"),
-    "learned driver + best threshold": ("tab:blue", "^", "-."),
-    "learned driver + never pit": ("tab:gray", "x", "-"),
-    "expert driver + best threshold": ("tab:green", "D", "-"),
-    "versus: other driver + strategist": ("tab:orange", "P", "--"),
+_STYLE = {  # by entry kind: colour, marker, line style: entries that drive the same race overlap, the styles
+    # keep each visible
+    Kind.HIERARCHICAL: ("tab:red", "o", "-"),
+    Kind.DP_PLAN: ("black", "s", "--"),
+    Kind.TRACK_DP: ("tab:purple", "v", ":"),
+    Kind.BEST_THRESHOLD: ("tab:blue", "^", "-."),
+    Kind.NEVER_PIT: ("tab:gray", "x", "-"),
+    Kind.EXPERT: ("tab:green", "D", "-"),
+    Kind.VERSUS: ("tab:orange", "P", "--"),
 }
-_WIDTH = {"learned driver + learned strategist": 3.0}
-
-
-def _main_entries(report: dict) -> list:
-    """The entries a race plot draws: all but the threshold sweep (left to the ranking table)."""
-    return [r for r in report["entries"] if not r["sweep"]]
+_WIDTH = {Kind.HIERARCHICAL: 3.0}
 
 
 def _pyplot():
@@ -96,27 +93,27 @@ def _pyplot():
     return plt
 
 
-def write_race_lap_times(path, report: dict, track_index: int = 0) -> None:
+def write_race_lap_times(path, report: RaceReport, track_index: int = 0) -> None:
     """Lap time per lap of each main entry on one track of a race report; laps with a stop are filled."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.8))
-    seed = report["seeds"][track_index]
-    for row in _main_entries(report):
-        race = row["races"][track_index]
-        colour, marker, style = _STYLE.get(row["name"], (None, "o", "-"))
-        laps = [r["lap"] for r in race["laps"]]
-        times = [r["lap_time_s"] for r in race["laps"]]
-        total = "DNF" if race["t_total_s"] is None else f"T_total {race['t_total_s']:.1f} s"
+    seed = report.seeds[track_index]
+    for row in report.main_entries:
+        race = row.races[track_index]
+        colour, marker, style = _STYLE.get(row.kind, (None, "o", "-"))
+        laps = [r.lap for r in race.laps]
+        times = [r.lap_time_s for r in race.laps]
+        total = "DNF" if race.t_total_s is None else f"T_total {race.t_total_s:.1f} s"
         line, = ax.plot(laps, times, marker=marker, color=colour, mfc="none", ls=style,
-                        lw=_WIDTH.get(row["name"], 1.3),
-                        label=f"{row['name']} ({total}, {race['stops']} stops)")
-        pits = [(r["lap"], r["lap_time_s"]) for r in race["laps"] if r["pit"]]
+                        lw=_WIDTH.get(row.kind, 1.3),
+                        label=f"{row.name} ({total}, {race.stops} stops)")
+        pits = [(r.lap, r.lap_time_s) for r in race.laps if r.pit]
         if pits:
             ax.plot(*zip(*pits), marker=marker, ls="none", color=line.get_color(), ms=9)
     ax.set_xlabel("lap")
     ax.set_ylabel("lap time (s, simulated; a stop adds the 15 s pit time)")
-    ax.set_title(f"Lap times, track {seed}, {report['laps']} laps (filled marker = pit stop in that lap)", fontsize=10)
-    ax.set_xticks(range(1, report["laps"] + 1))
+    ax.set_title(f"Lap times, track {seed}, {report.laps} laps (filled marker = pit stop in that lap)", fontsize=10)
+    ax.set_xticks(range(1, report.laps + 1))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="center left")
     fig.tight_layout()
@@ -124,18 +121,17 @@ def write_race_lap_times(path, report: dict, track_index: int = 0) -> None:
     plt.close(fig)
 
 
-def write_race_resources(path, report: dict, track_index: int = 0) -> None:
+def write_race_resources(path, report: RaceReport, track_index: int = 0) -> None:
     """Fuel and tire over the race for the main entries on one track; dotted lines mark the stops."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    seed = report["seeds"][track_index]
-    for row in _main_entries(report):
-        race = row["races"][track_index]
-        trace = race.get("trace")
+    seed = report.seeds[track_index]
+    for row in report.main_entries:
+        trace = row.races[track_index].trace
         if not trace or not trace["race_time"]:
             continue
-        colour, _, style = _STYLE.get(row["name"], (None, "o", "-"))
-        width = _WIDTH.get(row["name"], 1.3)
+        colour, _, style = _STYLE.get(row.kind, (None, "o", "-"))
+        width = _WIDTH.get(row.kind, 1.3)
         t = np.asarray(trace["race_time"])
         served = np.flatnonzero(np.asarray(trace["pit_served"], bool))
         for ax, key in zip(axes, ("fuel", "tire")):
@@ -147,7 +143,7 @@ def write_race_resources(path, report: dict, track_index: int = 0) -> None:
                 if k > 0:
                     tt = np.insert(tt, k, [t[k - 1], np.nan, t[k]])
                     yy = np.insert(yy, k, [level[k - 1], np.nan, level[k - 1]])
-            line, = ax.plot(tt, yy, color=colour, lw=width, ls=style, label=row["name"])
+            line, = ax.plot(tt, yy, color=colour, lw=width, ls=style, label=row.name)
             for k in served:
                 ax.axvline(t[k], color=line.get_color(), ls=":", lw=1)
                 if k > 0:

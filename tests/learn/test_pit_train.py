@@ -116,7 +116,8 @@ config = pit_train.PitTrainConfig(num_envs=64, num_steps=10, num_updates=5, hidd
 out = {}
 for devices in (1, 2):
     init, run = pit_train.make_train_parts(config, devices=devices)
-    runner = pit_train.shard_runner(jax.jit(init)(jax.random.PRNGKey(3), strategy.default_lap_table()), devices)
+    env_params = strategy.StrategyParams(strategy.default_lap_table())
+    runner = pit_train.shard_runner(jax.jit(init)(jax.random.PRNGKey(3), env_params), devices)
     runner, metrics = jax.jit(lambda r: run(r, config.num_updates))(runner)
     out[devices] = {"metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()},
                     "params": [np.asarray(x).ravel().tolist()

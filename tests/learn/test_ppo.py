@@ -1,4 +1,4 @@
-"""PPO core: GAE against a plain loop, and probe environments that prove the learner."""
+"""PPO core: GAE against a plain loop, and probe environments that prove the strategist's real trainer."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from flax.training.train_state import TrainState
 from jaxrace.learn import ppo
 from jaxrace.learn.distributions import categorical, squashed_gaussian
 from jaxrace.learn.networks import PitMLP
+from jaxrace.learn.pit import PitTrainConfig, make_train
 
 
 # ------------------------------------------------------------------------------------------------- GAE
@@ -146,106 +147,120 @@ def test_distributions_log_prob_and_entropy():
 
 
 # ---------------------------------------------------------------------------------------------- probes
+# The strategist's real trainer (jaxrace.learn.pit) on probe envs with the strategy env's API: each probe has
+# one right answer, which a correct learner finds and a broken one (bootstrap, credit, sampling) does not.
 @struct.dataclass
-class Probe:
-    """One parametrised probe env: obs = one-hot context; reward = reward[context, action].
+class ProbeParams:
+    """obs = one-hot context; reward = reward[context, action].
 
-    random_context: draw the context each step (else it is always 0). terminal: every step ends the episode
-    (a bandit); otherwise the episode runs on and is truncated every `truncate_every` steps.
+    random_context: draw the context each episode/step (else it is always 0). terminal: every step ends the
+    episode (a bandit); otherwise the episode runs on and is truncated every TRUNCATE_EVERY steps.
+    delayed: 3-step episodes; the context shows at the first step only, and the reward for the *first* action
+    comes at the last step (a reward to reach: credit must flow back through GAE).
     """
 
     reward: jax.Array  # (2 contexts, 2 actions)
     random_context: jax.Array  # bool
     terminal: jax.Array  # bool
+    delayed: jax.Array = False
+
+
+@struct.dataclass
+class ProbeState:
+    context: jax.Array
+    clock: jax.Array  # steps since the episode began
+    first_action: jax.Array
+
+
+@struct.dataclass
+class ProbeRace:
+    t_total: jax.Array
+    dnf: jax.Array
+
+
+class ProbeEnv:
+    obs_dim = 2
+    truncates = True
+    delay = 3
+
+    def default_params(self):
+        return ProbeParams(jnp.ones((2, 2)), jnp.asarray(False), jnp.asarray(False))
+
+    def _context(self, key, params):
+        return jnp.where(params.random_context, jax.random.bernoulli(key, 0.5), False).astype(jnp.int32)
+
+    def observe(self, state, params):
+        shown = ~params.delayed | (state.clock == 0)
+        return jnp.where(shown, jax.nn.one_hot(state.context, 2), 0.0)
+
+    def reset(self, key, params):
+        state = ProbeState(self._context(key, params), jnp.asarray(0), jnp.asarray(0))
+        return self.observe(state, params), state
+
+    def step(self, key, state, action, params):
+        clock = state.clock + 1
+        first = jnp.where(state.clock == 0, action, state.first_action)
+        immediate = params.reward[state.context, action]
+        delayed = jnp.where(clock == self.delay, params.reward[state.context, first], 0.0)
+        reward = jnp.where(params.delayed, delayed, immediate)
+        terminated = jnp.where(params.delayed, clock == self.delay, params.terminal)
+        truncated = ~terminated & ~params.delayed & (clock % TRUNCATE_EVERY == 0)
+        context = jnp.where(params.delayed, state.context, self._context(key, params))
+        state = ProbeState(context, clock, first)
+        info = {"terminated": terminated, "truncated": truncated, "race_time": jnp.zeros(())}
+        return self.observe(state, params), state, reward, terminated | truncated, info
+
+    def race(self, policy, params):
+        return ProbeRace(-params.reward[0, policy(jax.nn.one_hot(0, 2))], jnp.asarray(False))
 
 
 TRUNCATE_EVERY = 5
-NUM_ENVS, NUM_STEPS, GAMMA = 64, 10, 0.8
-PROBE_UPDATES = 100  # one value for all probes: they share one compiled trainer
+GAMMA = 0.8
 CONFIG = ppo.PPOConfig(learning_rate=3e-3, anneal_lr=False, gamma=GAMMA, gae_lambda=0.95, ent_coef=0.0,
                        num_epochs=4, num_minibatches=4)
-
-
-def _probe_obs(context):
-    return jax.nn.one_hot(context, 2)
-
-
-def _train_probe(key, probe: Probe, num_updates: int):
-    network = PitMLP(hidden=(16,))
-    k_init, key = jax.random.split(key)
-    params = network.init(k_init, jnp.zeros(2))
-    state = TrainState.create(apply_fn=network.apply, params=params, tx=ppo.make_optimizer(CONFIG))
-
-    def draw_context(key):
-        return jnp.where(probe.random_context, jax.random.bernoulli(key, 0.5, (NUM_ENVS,)), False).astype(jnp.int32)
-
-    def loss_fn(params, mb):
-        logits, value = network.apply(params, mb["obs"])
-        dist = categorical(logits)
-        return ppo.ppo_loss(dist.log_prob(mb["action"]), mb["log_prob"], mb["adv"], value, mb["value"],
-                            mb["ret"], dist.entropy(), CONFIG)
-
-    def one_update(carry, _):
-        state, context, clock, key = carry
-
-        def act(carry, _):
-            context, clock, key = carry
-            key, k_act, k_ctx = jax.random.split(key, 3)
-            obs = _probe_obs(context)
-            logits, value = network.apply(state.params, obs)
-            dist = categorical(logits)
-            action = dist.sample(seed=k_act)
-            reward = probe.reward[context, action]
-            clock = clock + 1
-            terminated = jnp.broadcast_to(probe.terminal, (NUM_ENVS,))
-            truncated = ~terminated & (clock % TRUNCATE_EVERY == 0)
-            step = {"obs": obs, "action": action, "log_prob": dist.log_prob(action), "value": value,
-                    "reward": reward, "terminated": terminated, "truncated": truncated,
-                    # the pre-reset next obs; identical to the post-reset one in these envs, kept explicit
-                    "final_value": network.apply(state.params, obs)[1]}
-            return (draw_context(k_ctx), clock, key), step
-
-        (context, clock, key), steps = jax.lax.scan(act, (context, clock, key), None, length=NUM_STEPS)
-        last_value = network.apply(state.params, _probe_obs(context))[1]
-        next_values = ppo.bootstrap_values(steps["value"], last_value, steps["truncated"], steps["final_value"])
-        adv, ret = ppo.gae(steps["reward"], steps["value"], next_values, steps["terminated"], steps["truncated"],
-                           gamma=GAMMA, lam=CONFIG.gae_lambda)
-        batch = {k: steps[k] for k in ("obs", "action", "log_prob", "value")} | {"adv": adv, "ret": ret}
-        key, k_update = jax.random.split(key)
-        state, _ = ppo.update(state, batch, k_update, loss_fn, CONFIG)
-        return (state, context, clock, key), None
-
-    k_ctx, key = jax.random.split(key)
-    carry = (state, draw_context(k_ctx), jnp.zeros(NUM_ENVS, jnp.int32), key)
-    (state, *_), _ = jax.lax.scan(one_update, carry, None, length=num_updates)
-    logits, values = network.apply(state.params, jnp.eye(2))
-    return jax.nn.softmax(logits), values
+PROBE = PitTrainConfig(num_envs=64, num_steps=10, num_updates=100, hidden=(16,), ppo=CONFIG)
 
 
 @pytest.fixture(scope="module")
 def train_probe():
-    return jax.jit(_train_probe, static_argnums=2)
+    """(key, probe params) -> (action probabilities, values) at the two one-hot observations, after training.
+    One compiled trainer for every probe: the probe's params are traced."""
+    train = make_train(PROBE, env=ProbeEnv())
+
+    def run(key, params):
+        runner, _ = train(key, params)
+        logits, values = PitMLP(hidden=PROBE.hidden).apply(runner.train_state.params, jnp.eye(2))
+        return jax.nn.softmax(logits), values
+
+    return jax.jit(run)
+
+
+def probe(reward, random_context=False, terminal=False, delayed=False):
+    return ProbeParams(jnp.asarray(reward, jnp.float32), jnp.asarray(random_context), jnp.asarray(terminal),
+                       jnp.asarray(delayed))
 
 
 def test_probe_constant_reward_value_is_discounted_sum(train_probe):
     # Continuing env with time-limit truncations: only a correct truncation bootstrap reaches r / (1 - gamma).
-    probe = Probe(reward=jnp.ones((2, 2)), random_context=jnp.asarray(False), terminal=jnp.asarray(False))
-    _, values = train_probe(jax.random.PRNGKey(0), probe, PROBE_UPDATES)
+    _, values = train_probe(jax.random.PRNGKey(0), probe(jnp.ones((2, 2))))
     assert float(values[0]) == pytest.approx(1.0 / (1.0 - GAMMA), rel=0.05)
 
 
 def test_probe_bandit_picks_the_better_arm(train_probe):
-    probe = Probe(reward=jnp.array([[0.0, 1.0], [0.0, 1.0]]), random_context=jnp.asarray(False),
-                  terminal=jnp.asarray(True))
-    probs, values = train_probe(jax.random.PRNGKey(1), probe, PROBE_UPDATES)
+    probs, values = train_probe(jax.random.PRNGKey(1), probe([[0.0, 1.0], [0.0, 1.0]], terminal=True))
     assert float(probs[0, 1]) > 0.95
     assert float(values[0]) == pytest.approx(1.0, abs=0.1)
 
 
 def test_probe_observation_decides_the_best_action(train_probe):
-    probe = Probe(reward=jnp.eye(2), random_context=jnp.asarray(True), terminal=jnp.asarray(True))
-    probs, _ = train_probe(jax.random.PRNGKey(2), probe, PROBE_UPDATES)
+    probs, _ = train_probe(jax.random.PRNGKey(2), probe(jnp.eye(2), random_context=True, terminal=True))
     assert float(probs[0, 0]) > 0.95 and float(probs[1, 1]) > 0.95
+
+
+def test_probe_delayed_reward_reaches_the_first_decision(train_probe):
+    probs, values = train_probe(jax.random.PRNGKey(3), probe(jnp.eye(2), random_context=True, delayed=True))
+    assert float(probs[0, 0]) > 0.9 and float(probs[1, 1]) > 0.9
+    assert float(values[0]) == pytest.approx(GAMMA ** 2, abs=0.15)  # the reward two steps ahead, discounted
 
 
 def test_config_is_hashable():

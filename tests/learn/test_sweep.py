@@ -142,7 +142,8 @@ def test_learning_rate_axis_is_vmapped_beside_the_seeds(tmp_path, capsys):
     # the preset's own rate inside the sweep trains exactly what the plain trainer trains
     config = dataclasses.replace(pit_train.preset("fast"), num_updates=4)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    plain = jax.jit(jax.vmap(lambda k: pit_train.make_train(config)(k, strategy.default_lap_table())))(keys)
+    env_params = strategy.StrategyParams(strategy.default_lap_table())
+    plain = jax.jit(jax.vmap(lambda k: pit_train.make_train(config)(k, env_params)))(keys)
     flat = export.flatten_params(jax.tree_util.tree_map(lambda x: np.asarray(x[0]), plain[0].train_state.params))
     for name, value in export.flatten_params(b).items():
         np.testing.assert_allclose(value, flat[name], rtol=1e-5, atol=1e-7, err_msg=name)

@@ -92,8 +92,9 @@ def test_lineup_uses_the_tables_plans():
     entries = race_eval.lineup(10, table, table, learned_pit=True, thresholds=(0.2, 0.3))
     names = [e.name for e in entries]
     assert names[0] == race_eval.HIERARCHICAL and sum(e.sweep for e in entries) == 2
+    assert entries[0].kind == race_eval.Kind.HIERARCHICAL and len({e.name for e in entries}) == len(entries)
     dp = strategy.dp_optimum(table, strategy.StrategyConfig())
-    plan = next(e for e in entries if "DP" in e.name).strategy.plan
+    plan = next(e for e in entries if e.kind == race_eval.Kind.DP_PLAN).strategy.plan
     assert plan.tolist() == np.asarray(dp.plan).astype(bool).tolist()
 
 
@@ -101,7 +102,15 @@ def test_mean_ci95_and_paired():
     mean, ci = race_eval.mean_ci95([1.0, 2.0, 3.0])
     assert mean == 2.0 and ci == pytest.approx(4.303 * 1.0 / np.sqrt(3), rel=1e-6)
     assert race_eval.mean_ci95([None]) == (None, None) and race_eval.mean_ci95([5.0]) == (5.0, None)
-    a = {"dnf": 0, "races": [{"t_total_s": 100.0}, {"t_total_s": 110.0}, {"t_total_s": None}]}
-    b = {"dnf": 1, "races": [{"t_total_s": 102.0}, {"t_total_s": None}, {"t_total_s": 90.0}]}
-    p = race_eval.paired(a, b)
-    assert p["tracks"] == 1 and p["mean_diff_s"] == pytest.approx(2.0) and p["pct"] == pytest.approx(2.0)
+    def entry(totals):
+        races = tuple(race_eval.RaceRecord(seed=i, outcome="finished" if t else "crashed", t_total_s=t,
+                                           t_drive_s=t, t_pit_s=0.0, stops=0, laps_done=1, race_time_s=t or 0.0,
+                                           laps=()) for i, t in enumerate(totals))
+        return race_eval.EntryResult(kind=race_eval.Kind.THRESHOLD, name="x", driver="learned", note="",
+                                     sweep=False, finished=sum(t is not None for t in totals),
+                                     dnf=sum(t is None for t in totals), t_total_mean_s=None, t_total_ci95_s=None,
+                                     stops_mean=0.0, races=races)
+
+    p = race_eval.paired(entry([100.0, 110.0, None]), entry([102.0, None, 90.0]))
+    assert p.tracks == 1 and p.mean_diff_s == pytest.approx(2.0) and p.pct == pytest.approx(2.0)
+    assert p.dnf_a == 1 and p.dnf_b == 1 and p.to_dict()["tracks"] == 1

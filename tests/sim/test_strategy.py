@@ -12,8 +12,15 @@ import numpy as np
 import pytest
 
 from jaxrace.sim import strategy as S
+from jaxrace.sim.wrappers import AutoReset
 
 CONFIG = S.StrategyConfig()
+KEY = jax.random.PRNGKey(0)
+
+
+def drive(state, action, table, config=CONFIG):
+    """One lap of the strategy env: (obs, state, reward, done, info)."""
+    return S.StrategyEnv(config).step(KEY, state, jnp.asarray(action), S.StrategyParams(table))
 
 
 @pytest.fixture(scope="module")
@@ -80,16 +87,16 @@ def test_validate_lap_table_rejects_bad_tables(table):
 def test_box_serves_the_stop_before_the_line(table):
     state = S.start_state(fuel=0.6, tire=0.5)
     lap_time, _, _ = table.lookup(state.fuel, state.tire)
-    _, nxt, _, terminated, truncated, info = S.step(jax.random.PRNGKey(0), state, jnp.asarray(S.BOX), table, CONFIG)
+    _, nxt, _, done, info = drive(state, S.BOX, table)
     assert float(nxt.fuel) == 1.0 and float(nxt.tire) == 1.0 and int(nxt.stops) == 1
     assert float(info["lap_seconds"]) == pytest.approx(float(lap_time) + 15.0 + float(table.pit_loss))
-    assert not bool(terminated) and not bool(truncated)
+    assert not bool(done) and not bool(info["terminated"]) and not bool(info["truncated"])
 
 
 def test_running_dry_is_a_dnf_with_penalty(table):
     state = S.start_state(fuel=0.05, tire=0.9)
-    _, nxt, reward, terminated, _, _ = S.step(jax.random.PRNGKey(0), state, jnp.asarray(S.BOX), table, CONFIG)
-    assert bool(nxt.dnf) and bool(terminated) and int(nxt.stops) == 0
+    _, nxt, reward, done, info = drive(state, S.BOX, table)
+    assert bool(nxt.dnf) and bool(done) and bool(info["terminated"]) and int(nxt.stops) == 0
     assert float(nxt.race_time) == pytest.approx(CONFIG.dnf_penalty_s)
     assert float(reward) < -50
 
@@ -99,25 +106,30 @@ def test_race_ends_by_termination_after_the_last_lap(table):
     assert not bool(result.dnf)
     assert float(result.t_total) == pytest.approx(float(np.sum(result.lap_seconds)), rel=1e-6)
     state = S.start_state(lap=CONFIG.race_laps - 1)
-    _, _, _, terminated, truncated, _ = S.step(jax.random.PRNGKey(0), state, jnp.asarray(0), table, CONFIG)
-    assert bool(terminated) and not bool(truncated)
+    _, _, _, done, info = drive(state, S.STAY_OUT, table)
+    assert bool(done) and bool(info["terminated"]) and not bool(info["truncated"])
 
 
 def test_auto_reset_starts_a_new_race(table):
     state = S.start_state(lap=CONFIG.race_laps - 1, fuel=0.5, tire=0.5)
-    obs, nxt, *_ = S.step_auto_reset(jax.random.PRNGKey(0), state, jnp.asarray(0), table, CONFIG)
-    assert int(nxt.lap) == 0 and float(nxt.fuel) == 1.0 and float(nxt.race_time) == 0.0
+    env = AutoReset(S.StrategyEnv(CONFIG))
+    obs, nxt, _, done, info = env.step(KEY, state, jnp.asarray(S.STAY_OUT), S.StrategyParams(table))
+    assert bool(done) and int(nxt.lap) == 0 and float(nxt.fuel) == 1.0 and float(nxt.race_time) == 0.0
     np.testing.assert_allclose(obs, S.observe(S.start_state(), table, CONFIG))
+    # the ended race's last observation and clock come with it
+    assert float(info["race_time"]) > 0
+    np.testing.assert_allclose(info["final_obs"], S.observe(drive(state, S.STAY_OUT, table)[1], table, CONFIG))
 
 
 def test_env_under_jit_and_vmap_stays_in_range(table):
     config = dataclasses.replace(CONFIG, random_starts=True)
     keys = jax.random.split(jax.random.PRNGKey(0), 64)
-    obs, state = jax.vmap(S.reset, in_axes=(0, None, None))(keys, table, config)
-    step = jax.jit(jax.vmap(S.step_auto_reset, in_axes=(0, 0, 0, None, None)), static_argnums=4)
+    env, params = AutoReset(S.StrategyEnv(config)), S.StrategyParams(table)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     for t in range(25):
         actions = jax.random.bernoulli(jax.random.PRNGKey(t), 0.2, (64,)).astype(jnp.int32)
-        obs, state, reward, *_ = step(keys, state, actions, table, config)
+        obs, state, reward, *_ = step(keys, state, actions, params)
         assert obs.shape == (64, 3) and np.all((obs >= 0) & (obs <= 1)) and np.all(np.isfinite(reward))
         assert np.all((state.fuel >= 0) & (state.fuel <= 1) & (state.tire >= 0) & (state.tire <= 1))
 
@@ -203,7 +215,7 @@ def test_dp_from_a_part_used_start(table):
 
         def lap(carry, action):
             state, over = carry
-            _, nxt, _, term, _, _ = S.step(jax.random.PRNGKey(0), state, action, table, config)
+            _, nxt, _, term, _ = drive(state, action, table, config)
             nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(over, a, b), state, nxt)
             return (nxt, over | term), None
 
@@ -234,7 +246,7 @@ def test_length_scale_scales_the_lap_and_is_observed(table):
     for state, k in ((short, 0.5), (long, 1.5)):
         obs = S.observe(state, table, config)
         np.testing.assert_allclose(obs[3:], [k * base[1], k * base[2]], rtol=1e-5)  # this lap's fuel and wear
-        _, _, _, _, _, info = S.step(jax.random.PRNGKey(0), state, jnp.asarray(S.STAY_OUT), table, config)
+        info = drive(state, S.STAY_OUT, table, config)[4]
         assert float(info["lap_seconds"]) == pytest.approx(k * base[0], rel=1e-5)
     # the env raced at scale 1.5 equals the scaled table raced at scale 1 (what the per-track DP plans on)
     scaled = S.scaled_table(table, 1.5)
@@ -242,7 +254,8 @@ def test_length_scale_scales_the_lap_and_is_observed(table):
     never = S.rollout(S.never_pit_policy, scaled, CONFIG)
     assert float(raced.t_total) == pytest.approx(float(never.t_total), rel=1e-5)
     # resets draw the scale from the range
-    scales = jax.vmap(lambda k: S.reset(k, table, config)[1].scale)(jax.random.split(jax.random.PRNGKey(1), 256))
+    env, params = S.StrategyEnv(config), S.StrategyParams(table)
+    scales = jax.vmap(lambda k: env.reset(k, params)[1].scale)(jax.random.split(jax.random.PRNGKey(1), 256))
     assert 0.5 <= float(scales.min()) < 0.6 and 1.6 < float(scales.max()) <= 1.7
     with pytest.raises(ValueError, match="length_scale"):
         dataclasses.replace(CONFIG, length_scale=(0.0, 1.0))

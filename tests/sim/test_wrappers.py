@@ -49,7 +49,7 @@ def test_action_repeat_does_nothing_after_the_end():
     assert bool(done) and bool(info["truncated"]) and int(state.step) == 6
 
 
-def test_auto_reset_starts_a_new_episode_and_reports_the_final_features():
+def test_auto_reset_starts_a_new_episode_and_reports_the_final_observation():
     params = ENV.default_params(max_steps=3)
     env = AutoReset(ENV)
     obs, state = env.reset(KEY, params)
@@ -57,5 +57,5 @@ def test_auto_reset_starts_a_new_episode_and_reports_the_final_features():
     for t in range(3):
         obs, state, _, done, info = env.step(jax.random.fold_in(KEY, t), state, a, params)
     assert bool(done) and int(state.step) == 0  # already the next episode
-    assert float(info["final_features"][0, 0]) > 0  # the finished episode's last speed feature
+    assert float(info["final_obs"].features[0, 0]) > 0  # the finished episode's last speed feature
     assert float(obs.features[0, 0]) == 0.0  # the new episode starts at rest
