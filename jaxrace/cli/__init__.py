@@ -95,7 +95,8 @@ def _add_train(sub) -> None:
                      help="driver, all, joint: continue the run in --out from its resume.npz (same flags), e.g. after "
                      "Ctrl-C or a crash")
     drv.add_argument("--devices", type=positive_int, default=1,
-                     help="CPU host devices to shard the env batch over (1 measured faster, bench_train.py)")
+                     help="driver, joint: CPU host devices to shard the env batch over (1 measured faster on 2 "
+                     "cores, bench_train.py)")
     drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
     drv.add_argument("--reuse-driver", action="store_true",
                      help="all: keep the driver already in --out; measure its lap table and train the strategist")
@@ -106,6 +107,7 @@ def _add_train(sub) -> None:
                      help="driver export to warm-start from ('' = fresh)")
     jnt.add_argument("--pit", default="experiments/pretrained/pit.npz",
                      help="strategist export to warm-start from ('' = fresh)")
+    _add_hosts(p, ": driver and joint; the env batch spans every process's devices, process 0 writes")
     p.set_defaults(run="jaxrace.cli.train:run_train")
 
 
@@ -170,15 +172,19 @@ def _add_sweep(sub) -> None:
     p.add_argument("--lr", default=None,
                    help="pit: learning rates to sweep beside the seeds, e.g. 3e-3,6e-3 (vmapped together)")
     p.add_argument("--out", default="runs/sweep", help="folder for seed_<k>.npz, sweep.json, sweep.png")
-    hosts = p.add_argument_group("several processes / hosts (jax.distributed)")
+    _add_hosts(p)
+    p.add_argument("--force", action="store_true", help="replace an existing sweep in --out")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(run="jaxrace.cli.sweep:run_sweep")
+
+
+def _add_hosts(p, what: str = "") -> None:
+    hosts = p.add_argument_group(f"several processes / hosts (jax.distributed){what}")
     hosts.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 (or JAXRACE_COORDINATOR)")
     hosts.add_argument("--num-processes", type=positive_int, default=None,
                        help="processes in the run (or JAXRACE_NUM_PROCESSES)")
     hosts.add_argument("--process-id", type=non_negative_int, default=None,
                        help="this process's index (or JAXRACE_PROCESS_ID)")
-    p.add_argument("--force", action="store_true", help="replace an existing sweep in --out")
-    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
-    p.set_defaults(run="jaxrace.cli.sweep:run_sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:

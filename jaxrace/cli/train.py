@@ -30,6 +30,8 @@ def callbacks_for(args, layer: str, folder: Path) -> list:
     """The face's callbacks of one training phase: the bar, metrics.jsonl (driver and joint), TensorBoard."""
     from jaxrace.cli.progress import MetricsFile, ProgressBar, TensorBoard
 
+    if getattr(args, "follower", False):
+        return []
     quiet = args.json
     if layer == "pit":
         seeds = 8 if args.layer == "all" else args.seeds
@@ -44,9 +46,35 @@ def callbacks_for(args, layer: str, folder: Path) -> list:
     return callbacks
 
 
+def _start_processes(args) -> bool:
+    """jax.distributed for driver and joint runs asked to span several processes; True on process 0 (the one
+    that prints and writes)."""
+    import os
+
+    many = args.coordinator or args.num_processes or os.environ.get("JAXRACE_COORDINATOR")
+    if not many:
+        return True
+    if args.layer not in ("driver", "joint"):
+        raise UsageError("--coordinator / --num-processes: only `train driver` and `train joint` span processes")
+    import jax
+
+    from jaxrace.learn.distributed import start_processes
+
+    start_processes(args.coordinator, args.num_processes, args.process_id)
+    return jax.process_index() == 0
+
+
 def run_train(args) -> dict:
     if args.layer not in LAYERS:
         raise UsageError(f"layer must be one of {LAYERS}, got {args.layer!r}")
+    leader = _start_processes(args)
+    if not leader:  # another process than 0: trains beside it, shows and writes nothing
+        args.json, args.tensorboard, args.follower = True, None, True
+    result = _run_layer(args)
+    return result if leader else None
+
+
+def _run_layer(args) -> dict:
     if getattr(args, "tensorboard", None):
         check_out_dir(args.tensorboard, "--tensorboard")
         try:
@@ -184,7 +212,8 @@ def _train_joint(args) -> dict:
     with StopOnCtrlC() as stop:
         try:
             report = train_joint(config, out, seed=args.seed, driver_stem=driver_stem, pit_stem=pit_stem, preset=preset,
-                                 resume=resume, callbacks=callbacks_for(args, "joint", out), should_stop=stop.asked)
+                                 resume=resume, callbacks=callbacks_for(args, "joint", out), should_stop=stop.asked,
+                                 devices=args.devices)
         except ResumeError as err:
             raise UsageError(f"--resume: {err}") from None
     if not args.json:

@@ -1,5 +1,6 @@
-"""Many seeds as one program across devices and processes: the seed mesh, per-seed keys as one global array,
-results gathered to every process, and jax.distributed start-up (gloo collectives on CPU)."""
+"""Many seeds or one env batch as one program across devices and processes: the seed mesh, the env batch's
+devices, per-seed keys as one global array, results gathered to every process, and jax.distributed start-up
+(gloo collectives on CPU)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,20 @@ def seed_mesh(num_seeds: int, devices: int):
     available = jax.devices("cpu")[: max(1, devices)]
     count = max(d for d in range(1, len(available) + 1) if num_seeds % d == 0)
     return Mesh(available[:count], ("seed",))
+
+
+def env_devices(wanted: int, num_envs: int) -> list:
+    """The devices the env batch is split over: with several processes (jax.distributed) every device of
+    every process (the envs must divide over them); with one, the first `wanted` CPU host devices if the
+    envs divide over them, else one."""
+    if jax.process_count() > 1:
+        devices = jax.devices()
+        if num_envs % len(devices):
+            raise ConfigError(f"{num_envs} envs do not divide over the {len(devices)} devices of "
+                              f"{jax.process_count()} processes")
+        return devices
+    devices = jax.devices("cpu")[: max(1, wanted)]
+    return devices if num_envs % len(devices) == 0 else devices[:1]
 
 
 def seed_keys(seed: int, num_seeds: int, mesh, repeat: int = 1):

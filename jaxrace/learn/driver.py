@@ -382,6 +382,10 @@ class DriverTrainer:
         """What the teacher needs once per track pool (the expert's speed profiles; () without a teacher)."""
         return () if self.teacher is None else self.teacher.prepare(env_params)
 
+    def shard(self, runner: Runner, devices) -> Runner:
+        """The runner placed for the chunk over `devices` (those of every process in a multi-process run)."""
+        return shard_runner(runner, devices)
+
     def with_optimizer(self, runner: Runner, imitation: bool) -> Runner:
         """A fresh optimiser around the current parameters: Adam for imitation, the PPO one afterwards."""
         cfg = self.config
@@ -472,7 +476,8 @@ def shard_runner(runner: Runner, devices) -> Runner:
     """Place the env batch across `devices` (a 1-D mesh over the env axis); parameters are replicated.
 
     Inside the jitted chunk XLA partitions the rollout and the network's batch dimension over the devices,
-    so each CPU host device (one core each) works on its share of the envs.
+    so each CPU host device (one core each) works on its share of the envs. The devices may span several
+    processes (jax.distributed): every process passes the same runner and keeps its own shards.
     """
     if len(devices) == 1:
         return runner

@@ -124,6 +124,20 @@ class JointTrainer(DriverTrainer):
         self.laps = config.driver.num_laps
 
     # ----------------------------------------------------------------------------------------- set-up
+    def shard(self, runner: Runner, devices) -> Runner:
+        """As the driver's, with the strategist's state: its parameters replicated, its per-env records split."""
+        runner = super().shard(runner, devices)
+        if len(devices) == 1:
+            return runner
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        mesh = Mesh(devices, ("env",))
+        batch, replicated = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+        side = runner.side
+        return runner.replace(side=side.replace(train_state=jax.device_put(side.train_state, replicated),
+                                                due=jax.device_put(side.due, batch),
+                                                reference=jax.device_put(side.reference, batch)))
+
     def init(self, key, env_params=None, driver_params=None, pit_params=None) -> Runner:
         """A runner with both layers; driver_params {"actor", "critic"} and pit_params (the PitMLP's) warm
         start them (each may be None: fresh). An actor or strategist exported with fewer inputs is widened

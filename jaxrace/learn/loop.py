@@ -6,6 +6,10 @@ to the callbacks (`on_chunk(row, runner)`, as Brax's `progress_fn`): progress ba
 and checkpoints are callbacks the caller supplies. `should_stop()` is asked after every saved chunk (Ctrl-C):
 the loop then raises KeyboardInterrupt, and a rerun with `resume=True` continues from the last saved chunk,
 ending with the same parameters as a run never stopped.
+
+Several processes (jax.distributed): every process runs the same loop on its shards of the runner (`place`
+puts it on the devices of all of them); the resume file is gathered from all and written by process 0, and
+every process resumes from it. Which callbacks run where is the caller's choice (files: process 0 only).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import numpy as np
 
 from jaxrace.errors import ExportError, ResumeError
 from jaxrace.io import checkpoint
+from jaxrace.learn.distributed import gather
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,7 +151,9 @@ def run(phases: Sequence[Phase], runner, *, decisions_per_update: int, callbacks
             at = {"phase": phase_index, "chunk": index + 1, "done_updates": done, "compile_s": compile_s,
                   "chunk_s": chunk_s, "rows": len(history)}
             if resume_path is not None:
-                checkpoint.save_state(resume_path, runner, {"identity": identity, "at": at, "history": history})
+                state = gather(runner) if jax.process_count() > 1 else runner  # every process takes part
+                if jax.process_index() == 0:
+                    checkpoint.save_state(resume_path, state, {"identity": identity, "at": at, "history": history})
             notify(callbacks, "on_chunk", row, runner)
             if should_stop():  # this chunk is saved: leave now
                 raise KeyboardInterrupt

@@ -23,15 +23,12 @@ from jaxrace.io import export
 from jaxrace.io.files import atomic_write_text
 from jaxrace.learn import artifacts, loop
 from jaxrace.learn import driver as driver_lib
+from jaxrace.learn.distributed import env_devices, gather
 from jaxrace.learn.presets import VALIDATION_SEEDS
 from jaxrace.race import evaluate
 from jaxrace.race import report as race_eval
 
 HELD_OUT_SEEDS = range(1000, 1020)
-
-
-def _host_devices(wanted: int):
-    return jax.devices("cpu")[: max(1, wanted)]
 
 
 def start_from(runner, stem: Path, config):
@@ -80,35 +77,40 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
                  resume: bool = False, callbacks=(), should_stop=lambda: False, figures=None) -> dict:
     """Train a driver into `out` (see the module docstring) and return the run's report (train.json).
     init_from: a driver export of the same architecture to start the actor from (fine-tuning; the critic
-    starts fresh). resume: continue from OUT/resume.npz (same config and seed)."""
+    starts fresh). resume: continue from OUT/resume.npz (same config and seed). Several processes
+    (jax.distributed started): the env batch spans all their devices; process 0 writes every file, races and
+    reports, the others train beside it and return {"process": k, "updates": n}."""
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     trainer = driver_lib.make_trainer(config)
     env_params = trainer.env_params()
     profiles = trainer.profiles(env_params)
-    mesh_devices = _host_devices(devices)
-    if config.num_envs % len(mesh_devices):
-        mesh_devices = mesh_devices[:1]
+    devices = env_devices(devices, config.num_envs)
+    writer = jax.process_index() == 0
     runner = trainer.init(jax.random.PRNGKey(seed), env_params)
     if init_from is not None:
         runner = start_from(runner, init_from, config)
-    place = lambda runner: driver_lib.shard_runner(runner, mesh_devices)  # noqa: E731
+    place = lambda runner: trainer.shard(runner, devices)  # noqa: E731
     runner = place(runner)
     phases = [loop.Phase(name, updates, config.updates_per_chunk, trainer.make_chunk(imitation=imitation),
                          (env_params, profiles),
                          prepare=lambda runner, imitation=imitation: trainer.with_optimizer(runner, imitation))
               for name, updates, imitation in (("imitation", config.imitation_updates, True),
                                                ("ppo", config.num_updates, False))]
-    identity = {"config": export.config_to_dict(config), "seed": seed, "devices": len(mesh_devices),
+    identity = {"config": export.config_to_dict(config), "seed": seed, "devices": len(devices),
                 "init_from": None if init_from is None else str(init_from)}
-    callbacks = [_Checkpoint(out, config, seed), _KeepWarmStart(out, config, seed), *callbacks]
+    if writer:
+        callbacks = [_Checkpoint(out, config, seed), _KeepWarmStart(out, config, seed), *callbacks]
     result = loop.run(phases, runner, decisions_per_update=config.num_envs * config.num_steps, callbacks=callbacks,
                       resume_path=out / "resume.npz", identity=identity, resume=resume, place=place,
                       should_stop=should_stop)
     history = result.history
+    actor = gather(result.runner.train_state.params["actor"])  # every process takes part
+    if not writer:
+        return {"process": jax.process_index(), "updates": result.updates}
     final_stem = out / ("driver_ppo" if (out / "driver_imitation.npz").is_file() else "driver")
-    artifacts.save_driver(final_stem, result.runner.train_state.params["actor"], config, seed)
+    artifacts.save_driver(final_stem, actor, config, seed)
     if figures is not None:
         figures.training_curve(out / "curve.png", history)
     selection = select_driver(out, final_stem, validation_seeds)
@@ -120,7 +122,8 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
         "updates": result.updates,
         "decisions": result.updates * decisions_per_update,
         "action_repeat": config.action_repeat,
-        "devices": len(mesh_devices),
+        "devices": len(devices),
+        "processes": jax.process_count(),
         "compile_s": result.compile_s,
         "train_s": result.train_s,
         "wall_s": time.perf_counter() - start,

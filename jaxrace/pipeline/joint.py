@@ -15,6 +15,7 @@ from jaxrace.errors import ConfigError
 from jaxrace.io import export
 from jaxrace.io.files import atomic_write_text
 from jaxrace.learn import artifacts, joint, loop
+from jaxrace.learn.distributed import env_devices, gather
 
 SUMMED = ("pit_decisions", "pit_dnfs", "pit_stops", "laps", "episodes")  # counts: summed over the chunk
 
@@ -53,8 +54,11 @@ def warm_start(driver_stem, pit_stem, config: joint.JointConfig):
 
 
 def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_stem=None, pit_stem=None,
-                preset: str = "default", resume: bool = False, callbacks=(), should_stop=lambda: False) -> dict:
-    """Train both layers into `out` and return the run's report (train.json)."""
+                preset: str = "default", resume: bool = False, callbacks=(), should_stop=lambda: False,
+                devices: int = 1) -> dict:
+    """Train both layers into `out` and return the run's report (train.json). devices: CPU host devices to
+    split the env batch over; with several processes (jax.distributed) it spans all their devices, process 0
+    writes and reports, the others return {"process": k, "updates": n}."""
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -64,23 +68,30 @@ def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_s
     driver_params, pit_params = warm_start(driver_stem, pit_stem, config)
     runner = trainer.init(jax.random.PRNGKey(seed), env_params, driver_params, pit_params)
     cfg = config.driver
+    mesh = env_devices(devices, cfg.num_envs)
+    writer = jax.process_index() == 0
     per_update = cfg.num_envs * cfg.num_steps
     phase = loop.Phase("joint", cfg.num_updates, cfg.updates_per_chunk, trainer.make_chunk(), (env_params, profiles),
                        summarise=summarise_chunk)
     warm = {"driver": None if driver_stem is None else str(driver_stem) + ".npz",
             "pit": None if pit_stem is None else str(pit_stem) + ".npz"}
     identity = {"config": export.config_to_dict(config), "seed": seed, "warm_start": warm}
-    result = loop.run([phase], runner, decisions_per_update=per_update, callbacks=callbacks,
-                      resume_path=out / "resume.npz", identity=identity, resume=resume, should_stop=should_stop)
-    runner, history = result.runner, result.history
-    if not (joint.leaves_finite(runner.train_state.params) and joint.leaves_finite(runner.side.train_state.params)):
+    if len(mesh) > 1:  # the resume identity of a single-device run stays as it was
+        identity["devices"] = len(mesh)
+    result = loop.run([phase], runner, decisions_per_update=per_update, callbacks=callbacks if writer else (),
+                      resume_path=out / "resume.npz", identity=identity, resume=resume, should_stop=should_stop,
+                      place=lambda runner: trainer.shard(runner, mesh))
+    history = result.history
+    driver, pit = gather((result.runner.train_state.params, result.runner.side.train_state.params))
+    if not writer:
+        return {"process": jax.process_index(), "updates": result.updates}
+    if not (joint.leaves_finite(driver) and joint.leaves_finite(pit)):
         raise RuntimeError("joint training produced non-finite parameters")
-    to_numpy = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
-    artifacts.save_driver(out / "driver", runner.train_state.params["actor"], cfg, seed, trained="joint",
+    artifacts.save_driver(out / "driver", driver["actor"], cfg, seed, trained="joint",
                           warm_start=warm, joint_config=export.config_to_dict(config))
     pit_meta = artifacts.pit_metadata(config.pit_hidden, joint.PIT_OBS_DIM, config, trained="joint",
                                       warm_start=warm, seed=seed)
-    export.save_params(out / "pit", to_numpy(runner.side.train_state.params), pit_meta, force=True)
+    export.save_params(out / "pit", pit, pit_meta, force=True)
     report = {
         "layer": "joint", "preset": preset, "seed": seed, "warm_start": warm,
         "updates": result.updates,

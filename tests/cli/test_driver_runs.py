@@ -1,4 +1,5 @@
-"""Driver training runs as processes: SIGKILL then --resume, Ctrl-C, the env batch over two host devices.
+"""Driver training runs as processes: SIGKILL then --resume, Ctrl-C, the env batch over two host devices and
+over two processes.
 Each compares with the tiny run of conftest's `tiny_run` fixture."""
 
 import json
@@ -50,27 +51,56 @@ def test_kill_9_then_resume_ends_with_the_same_bytes(tiny_run, tmp_path, capsys)
     assert cli.main(["train", "driver", "--preset", "tiny", "--out", str(tmp_path / "none"), "--resume"]) == 2
 
 
-def test_env_batch_sharded_over_two_devices_matches_one(tiny_run, tmp_path):
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_env_batch_over_two_devices_and_two_processes_matches_one(tiny_run, tmp_path):
     """The driver's env batch split over 2 forced CPU host devices (gradients all-reduced by XLA) trains to the
-    same parameters as 1 device: bit for bit on this config (the test allows float tolerance)."""
+    same parameters as 1 device (float tolerance); split over 2 processes on 127.0.0.1 (jax.distributed, one
+    device each) it trains the 2-device run's parameters bit for bit, and process 0 alone writes and reports."""
     import os
     import subprocess
     import sys
 
     from jaxrace.io import export
 
+    base = [sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny", "--eval-seeds", "",
+            "--validation-seeds", "2000", "--json"]
     out = tmp_path / "two"
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    proc = subprocess.run([sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny", "--devices", "2",
-                           "--eval-seeds", "", "--validation-seeds", "2000", "--json", "--out", str(out)],
-                          env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(base + ["--devices", "2", "--out", str(out)], env=env, capture_output=True, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads((out / "train.json").read_text())["devices"] == 2
+    hosts = tmp_path / "hosts"
+    port = _free_port()
+    procs = [subprocess.Popen(base + ["--out", str(hosts), "--coordinator", f"127.0.0.1:{port}", "--num-processes",
+                                      "2", "--process-id", str(k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for k in (1, 0)]
+    outputs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outputs):
+        assert p.returncode == 0, err[-2000:]
+    assert not [line for line in outputs[0][0].splitlines() if line.startswith("{")]  # process 1 says nothing
+    report = json.loads(outputs[1][0].strip().splitlines()[-1])
+    assert report["devices"] == 2 and report["processes"] == 2
     one, _ = export.load_params(tiny_run / "driver_ppo")
     two, _ = export.load_params(out / "driver_ppo")
     flat_one, flat_two = export.flatten_params(one), export.flatten_params(two)
     for name in flat_one:
         np.testing.assert_allclose(flat_two[name], flat_one[name], rtol=1e-4, atol=1e-5, err_msg=name)
+    for name in ("driver_ppo.npz", "driver_imitation.npz", "checkpoint.npz"):
+        assert (hosts / name).read_bytes() == (out / name).read_bytes(), name
+    # the whole training state, gathered from both processes (its header's rows carry wall times)
+    with np.load(hosts / "resume.npz") as a, np.load(out / "resume.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for name in a.files:
+            if name != "header":
+                np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
 def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
