@@ -17,7 +17,7 @@ import json
 import sys
 import time
 
-from jaxrace.learn import pit as pit_train
+from jaxrace.learn.presets import pit_preset
 from jaxrace.pipeline.pit import train_and_compare
 
 
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
         runs.append(("paper", "race_time"))
     rows = []
     for preset, reward in runs:
-        report, _ = train_and_compare(pit_train.preset(preset, reward), seeds=args.seeds)
+        report, _ = train_and_compare(pit_preset(preset, reward), seeds=args.seeds)
         report.update({"preset": preset, "reward": reward})
         rows.append(report)
         print(f"  done {preset}/{reward} in {report['wall_s']:.1f} s", file=sys.stderr)

@@ -22,11 +22,12 @@ CHILD = r"""
 import json, statistics, sys, time
 import jax
 from jaxrace.learn import pit as pit_train
+from jaxrace.learn.presets import pit_preset
 from jaxrace.sim import strategy
 from jaxrace.learn.distributed import seed_keys, seed_mesh
 seeds, updates, repeats, devices = (int(a) for a in sys.argv[1:5])
 mode, norm, minibatches = sys.argv[5], sys.argv[6], int(sys.argv[7])
-config = pit_train.preset("fast")
+config = pit_preset("fast")
 import dataclasses
 config = dataclasses.replace(config, num_updates=updates, advantage_norm=norm)
 if mode == "envs":  # stratified minibatches, so the 2-device run trains what the 1-device run trains

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from jaxrace.errors import DisplayError
 from jaxrace.io.laps_csv import write_laps_csv
+from jaxrace.viz.gif import clock
 
 DEFAULT_FRAME_SIZE = 192  # rendered pixels per side (the driver trains on 64; a person needs more)
 DEFAULT_SCALE = 3  # window = frame_size * scale pixels per side (576 px)
@@ -191,7 +192,7 @@ def play(seed: int, laps: int, *, keys=None, events=None, max_seconds: float | N
         jax.block_until_ready(advance(state, params, zero, jnp.float32(0.0), key))  # compile before the clock
 
         started = True
-        clock = pygame.time.Clock()
+        ticker = pygame.time.Clock()
         tele = {"lap": 0, "lap_time": 0.0, "line_time": 0.0, "race_time": 0.0, "fuel": 1.0, "tire": 1.0,
                 "pit_stops": 0, "box_pending": False, "speed": 0.0}
         frame = np.asarray(frame)
@@ -234,11 +235,11 @@ def play(seed: int, laps: int, *, keys=None, events=None, max_seconds: float | N
             _draw(pygame, screen, font, frame, tele, laps)
             pygame.display.flip()
             if realtime:
-                clock.tick(1.0 / frame_dt)
+                ticker.tick(1.0 / frame_dt)
         summary.update(ended=ended, pit_stops=int(tele["pit_stops"]), box_pending=bool(tele["box_pending"]),
                        race_time_s=float(tele["line_time"] if ended == "flag" else tele["race_time"]))
         if realtime and ended in ("flag", "crash", "stall"):
-            text = {"flag": f"FINISHED {_clock(summary['race_time_s'])}", "crash": "CRASHED",
+            text = {"flag": f"FINISHED {clock(summary['race_time_s'])}", "crash": "CRASHED",
                     "stall": "OUT OF FUEL"}[ended]
             _banner(pygame, screen, big, text, keep=True)
             _wait_for_key(pygame, events, seconds=4.0)
@@ -258,10 +259,10 @@ def _draw(pygame, screen, font, frame, tele, laps: int) -> None:
     screen.blit(pygame.transform.scale(surface, (side, side)), (0, 0))
     lap_now = min(int(tele["lap"]) + 1, laps)
     running = max(float(tele["race_time"]) - float(tele["line_time"]), 0.0)
-    last = _clock(tele["lap_time"]) if tele["lap"] > 0 else "-"
+    last = clock(tele["lap_time"]) if tele["lap"] > 0 else "-"
     lines = [
-        f"lap {lap_now}/{laps}   {_clock(running)}",
-        f"last {last}   race {_clock(tele['race_time'])}",
+        f"lap {lap_now}/{laps}   {clock(running)}",
+        f"last {last}   race {clock(tele['race_time'])}",
         f"fuel {100 * tele['fuel']:.1f}%   tire {100 * tele['tire']:.1f}%",
         f"{3.6 * tele['speed']:.0f} km/h   stops {int(tele['pit_stops'])}",
     ]
@@ -296,13 +297,8 @@ def _banner(pygame, screen, font, text: str, keep: bool = False) -> None:
 
 def _wait_for_key(pygame, events, seconds: float) -> None:
     """After the race: hold the last picture until a key, a close or `seconds`."""
-    clock, waited = pygame.time.Clock(), 0.0
+    ticker, waited = pygame.time.Clock(), 0.0
     while waited < seconds:
         if any(ev.type in (pygame.QUIT, pygame.KEYDOWN) for ev in events()):
             return
-        waited += clock.tick(30) / 1000.0
-
-
-def _clock(seconds: float) -> str:
-    seconds = max(float(seconds), 0.0)
-    return f"{int(seconds // 60)}:{seconds % 60:05.2f}"
+        waited += ticker.tick(30) / 1000.0

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from jaxrace import play as play_lib
 from jaxrace.cli.args import UsageError
+from jaxrace.viz.gif import clock
 
 
 def run_play(args) -> dict:
@@ -52,7 +53,7 @@ def check_out_path(out, force: bool = False) -> Path:
 
 def summary_line(result: dict) -> str:
     times = result["lap_times_s"]
-    best = f", best lap {play_lib._clock(min(times))}" if times else ""
+    best = f", best lap {clock(min(times))}" if times else ""
     return (f"play: seed {result['seed']}, {result['laps_completed']}/{result['laps']} laps{best}, "
-            f"race {play_lib._clock(result['race_time_s'])} ({result['ended']}), {result['pit_stops']} stops "
+            f"race {clock(result['race_time_s'])} ({result['ended']}), {result['pit_stops']} stops "
             f"-> {result['csv']}")

@@ -235,10 +235,10 @@ def _train_pit(args) -> dict:
         raise UsageError(f"--out {out_dir} exists and is not a directory")
     if not args.force and (npz_path.exists() or json_path.exists()):
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
-    from jaxrace.learn import pit as pit_train
+    from jaxrace.learn.presets import pit_preset
     from jaxrace.pipeline.pit import train_pit
 
-    config = pit_train.preset(args.preset, args.reward)
+    config = pit_preset(args.preset, args.reward)
     if args.updates is not None:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")

@@ -22,8 +22,8 @@ def start_processes(coordinator: str | None = None, count: int | None = None, in
     if count == 1 and coordinator is None:
         return
     if coordinator is None or count < 2 or not 0 <= index < count:
-        raise ConfigError("several processes need --coordinator HOST:PORT, --num-processes N >= 2 and "
-                          "--process-id K in [0, N)")
+        raise ConfigError("several processes need a coordinator HOST:PORT, a process count N >= 2 and this "
+                          "process's index K in [0, N)")
     jax.config.update("jax_cpu_collectives_implementation", "gloo")  # cross-process collectives on CPU
     jax.distributed.initialize(coordinator_address=coordinator, num_processes=count, process_id=index)
 
@@ -34,7 +34,7 @@ def seed_mesh(num_seeds: int, devices: int):
     if jax.process_count() > 1:
         available = jax.devices()
         if num_seeds % len(available):
-            raise ConfigError(f"--seeds {num_seeds} must divide over the {len(available)} devices of "
+            raise ConfigError(f"{num_seeds} seeds must divide over the {len(available)} devices of "
                               f"{jax.process_count()} processes")
         return Mesh(np.array(available), ("seed",))
     available = jax.devices("cpu")[: max(1, devices)]

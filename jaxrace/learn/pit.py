@@ -16,7 +16,6 @@ import jax.numpy as jnp
 from flax import struct
 from flax.training.train_state import TrainState
 
-from jaxrace.errors import ConfigError
 from jaxrace.learn import ppo
 from jaxrace.learn.distributions import categorical
 from jaxrace.learn.networks import PitMLP
@@ -58,31 +57,6 @@ PAPER_PPO = ppo.PPOConfig(
     learning_rate=7e-5, anneal_lr=False, gamma=0.99, gae_lambda=0.95, clip_eps=0.2, clip_value=False,
     vf_coef=0.5, ent_coef=0.01, max_grad_norm=0.5, num_epochs=40, num_minibatches=32,
 )
-PRESETS = ("fast", "paper")
-
-
-# Track lengths of the procedural generator span ~0.5x to ~1.6x their mean; fuel, wear and lap time follow.
-TRACK_LENGTH_SCALE = (0.5, 1.7)
-
-
-def preset(name: str = "fast", reward_mode: str = "race_time", race_laps: int = 10) -> PitTrainConfig:
-    env = strategy.StrategyConfig(race_laps=race_laps, reward_mode=reward_mode)
-    if name == "fast":
-        if reward_mode == "race_time":  # trained across track lengths, reading its lap's fuel and wear
-            env = dataclasses.replace(env, length_scale=TRACK_LENGTH_SCALE, observe_rates=True)
-        # 60 updates: every one of 8 seeds reaches the DP optimum of the driver's table (30: 7 of 8)
-        config = PitTrainConfig(env=env, num_updates=60 if reward_mode == "race_time" else 30)
-        if reward_mode != "race_time":  # Eq. 5 rewards are O(100): the paper's discount keeps returns bounded
-            config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, gamma=0.99))
-        return config
-    if name == "paper":
-        return PitTrainConfig(
-            num_envs=1, num_steps=2048, num_updates=500_000 // 2048, hidden=(64, 64), ppo=PAPER_PPO, env=env,
-            advantage_norm="minibatch",
-        )
-    raise ConfigError(f"unknown preset {name!r}; choose from {PRESETS}")
-
-
 @struct.dataclass
 class Transition:
     obs: jax.Array

@@ -1,4 +1,4 @@
-"""Named configurations of the driver and joint trainers (the strategist's are jaxrace.learn.pit.preset)."""
+"""Named configurations of the trainers: the driver's, the strategist's and the joint one."""
 
 from __future__ import annotations
 
@@ -7,10 +7,13 @@ import dataclasses
 from jaxrace.errors import ConfigError
 from jaxrace.learn import joint, ppo
 from jaxrace.learn.driver import DriverConfig
+from jaxrace.learn.pit import PAPER_PPO, PitTrainConfig
+from jaxrace.sim.strategy import StrategyConfig
 
 DRIVER_PRESETS = ("default", "small", "tiny")
 JOINT_PRESETS = ("default", "tiny")
 VALIDATION_SEEDS = range(2000, 2010)  # model selection only: never the held-out seeds a report races
+PIT_PRESETS = ("fast", "paper")
 
 
 def driver_preset(name: str) -> DriverConfig:
@@ -24,6 +27,28 @@ def driver_preset(name: str) -> DriverConfig:
                             imitation_updates=4, hidden=32, track_pool=2, max_decisions=200, num_laps=1,
                             ppo=ppo.PPOConfig(learning_rate=2.5e-4, anneal_lr=False, num_epochs=1, num_minibatches=2))
     raise ConfigError(f"preset must be one of {DRIVER_PRESETS}, got {name!r}")
+
+
+# Track lengths of the procedural generator span ~0.5x to ~1.6x their mean; fuel, wear and lap time follow.
+TRACK_LENGTH_SCALE = (0.5, 1.7)
+
+
+def pit_preset(name: str = "fast", reward_mode: str = "race_time", race_laps: int = 10) -> PitTrainConfig:
+    env = StrategyConfig(race_laps=race_laps, reward_mode=reward_mode)
+    if name == "fast":
+        if reward_mode == "race_time":  # trained across track lengths, reading its lap's fuel and wear
+            env = dataclasses.replace(env, length_scale=TRACK_LENGTH_SCALE, observe_rates=True)
+        # 60 updates: every one of 8 seeds reaches the DP optimum of the driver's table (30: 7 of 8)
+        config = PitTrainConfig(env=env, num_updates=60 if reward_mode == "race_time" else 30)
+        if reward_mode != "race_time":  # Eq. 5 rewards are O(100): the paper's discount keeps returns bounded
+            config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, gamma=0.99))
+        return config
+    if name == "paper":
+        return PitTrainConfig(
+            num_envs=1, num_steps=2048, num_updates=500_000 // 2048, hidden=(64, 64), ppo=PAPER_PPO, env=env,
+            advantage_norm="minibatch",
+        )
+    raise ConfigError(f"unknown preset {name!r}; choose from {PIT_PRESETS}")
 
 
 def joint_preset(name: str) -> joint.JointConfig:

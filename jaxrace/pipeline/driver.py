@@ -35,15 +35,15 @@ def start_from(runner, stem: Path, config):
     """The runner with its actor replaced by an export's (architecture checked array by array)."""
     meta = export.load_metadata(stem)
     if meta.get("layer") != "driver":
-        raise ConfigError(f"--init-from: {stem}.json is not a driver export")
+        raise ConfigError(f"warm start {stem}.json is not a driver export")
     for key in ("frame_size", "view_metres", "action_repeat"):
         if meta["env"].get(key) != getattr(config, key):
-            raise ConfigError(f"--init-from: the export's {key} is {meta['env'].get(key)}, this run's "
+            raise ConfigError(f"warm start {stem}: the export's {key} is {meta['env'].get(key)}, this run's "
                               f"{getattr(config, key)}")
     try:
         actor, _ = export.load_params(stem, template=runner.train_state.params["actor"])
     except ExportError as err:
-        raise ExportError(f"--init-from: {err}") from None
+        raise ExportError(f"warm start {stem}: {err}") from None
     params = {**runner.train_state.params, "actor": actor}
     return runner.replace(train_state=runner.train_state.replace(params=params))
 

@@ -38,16 +38,16 @@ def warm_start(driver_stem, pit_stem, config: joint.JointConfig):
     if driver_stem is not None:
         actor, params, meta = artifacts.load_driver(driver_stem)
         if (actor.encoder, actor.hidden) != (config.driver.encoder, config.driver.hidden):
-            raise ConfigError(f"--driver {driver_stem}: a {actor.encoder} encoder with {actor.hidden} LSTM units; "
+            raise ConfigError(f"driver export {driver_stem}: a {actor.encoder} encoder with {actor.hidden} LSTM units; "
                               f"the joint config has {config.driver.encoder} / {config.driver.hidden}")
         if meta["env"]["frame_size"] != config.driver.frame_size:
-            raise ConfigError(f"--driver {driver_stem}: frames of {meta['env']['frame_size']} px, the joint config "
-                              f"renders {config.driver.frame_size}")
+            raise ConfigError(f"driver export {driver_stem}: frames of {meta['env']['frame_size']} px, the joint "
+                              f"config renders {config.driver.frame_size}")
         driver_params = {"actor": params}
     if pit_stem is not None:
         network, params, _ = artifacts.load_pit(pit_stem)
         if tuple(network.hidden) != tuple(config.pit_hidden):
-            raise ConfigError(f"--pit {pit_stem}: hidden {list(network.hidden)}, the joint config has "
+            raise ConfigError(f"strategist export {pit_stem}: hidden {list(network.hidden)}, the joint config has "
                               f"{list(config.pit_hidden)}")
         pit_params = params
     return driver_params, pit_params

@@ -16,7 +16,7 @@ from jaxrace.learn import artifacts
 from jaxrace.learn import driver as driver_lib
 from jaxrace.learn import pit as pit_train
 from jaxrace.learn.distributed import gather, global_array, seed_keys, seed_mesh
-from jaxrace.learn.presets import driver_preset
+from jaxrace.learn.presets import driver_preset, pit_preset
 from jaxrace.race.report import mean_ci95
 from jaxrace.sim import strategy
 
@@ -30,7 +30,7 @@ def sweep_pit(out: Path, *, seeds: int = 8, seed: int = 0, devices: int = 2, pre
               figures=None) -> dict:
     """`seeds` strategists (x each learning rate in `rates`; None: the preset's) trained as one program."""
     table, table_name = artifacts.load_table(table)
-    config = pit_train.preset(preset)
+    config = pit_preset(preset)
     if updates is not None:
         config = dataclasses.replace(config, num_updates=updates)
     rates = list(rates or [config.ppo.learning_rate])

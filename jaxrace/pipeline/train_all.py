@@ -8,8 +8,7 @@ from pathlib import Path
 
 from jaxrace.errors import LapTableError, MeasurementError
 from jaxrace.io.files import atomic_write_text
-from jaxrace.learn import pit as pit_train
-from jaxrace.learn.presets import joint_on_driver, joint_preset
+from jaxrace.learn.presets import joint_on_driver, joint_preset, pit_preset
 from jaxrace.pipeline.driver import train_driver
 from jaxrace.pipeline.joint import train_joint
 from jaxrace.pipeline.pit import train_pit
@@ -47,7 +46,7 @@ def train_all(driver_config, out: Path, *, seed: int = 0, joint_preset_name: str
         table_report, table_source = None, "expert"
     if table_report is not None:
         write_table(table_path, table_report)
-    pit = train_pit(out, pit_train.preset("fast"), table_spec=table_source, seeds=8, seed=seed, preset="fast",
+    pit = train_pit(out, pit_preset("fast"), table_spec=table_source, seeds=8, seed=seed, preset="fast",
                     reward="race_time", force=True, callbacks=callbacks_for("pit", out), figures=figures)
     report = {"driver": driver, "lap_table": table_source, "pit": pit}
     if figures is not None:

@@ -93,7 +93,8 @@ def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *,
     if versus is not None:  # the other pair's hierarchical race, same tracks, same program shape
         other = load_pair(*versus)
         if saved_track_config(other.meta) != track_cfg or other.meta["env"] != meta["env"]:
-            raise ConfigError(f"--versus: {versus[0]} was trained on another kind of track or frame than {driver}")
+            raise ConfigError(f"the versus pair's driver {versus[0]} was trained on another kind of track or frame "
+                              f"than {driver}")
         entry = race_eval.Entry(race_eval.Kind.VERSUS, VERSUS, "learned", PitStrategy.learned(laps),
                                 f"{versus[0]}.npz + {versus[1]}.npz")
         other_logs = race_eval.race_entries([entry], seeds, track_cfg=track_cfg, mode=mode, laps=laps, **other.race,

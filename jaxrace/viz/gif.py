@@ -108,6 +108,8 @@ def caption(frames, texts):
 
 
 def clock(seconds: float) -> str:
+    """m:ss.cc of a race or lap clock (negative readings show as 0)."""
+    seconds = max(float(seconds), 0.0)
     return f"{int(seconds // 60)}:{seconds % 60:05.2f}"
 
 

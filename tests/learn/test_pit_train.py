@@ -15,6 +15,7 @@ from jaxrace.io import export
 from jaxrace.learn import pit as pit_train
 from jaxrace.learn import ppo
 from jaxrace.learn.networks import PitMLP
+from jaxrace.learn.presets import pit_preset
 from jaxrace.sim import strategy
 
 TINY = pit_train.PitTrainConfig(
@@ -41,13 +42,13 @@ def test_train_is_pure_and_vmappable_over_seeds():
 
 
 def test_presets_and_reward_modes():
-    paper = pit_train.preset("paper")
+    paper = pit_preset("paper")
     assert paper.num_envs == 1 and paper.num_steps == 2048 and paper.ppo.num_epochs == 40
     assert paper.steps_per_update // paper.ppo.num_minibatches == 64  # SB3 batch_size 64
     assert paper.ppo.learning_rate == 7e-5 and paper.ppo.ent_coef == 0.01 and paper.ppo.max_grad_norm == 0.5
-    assert pit_train.preset("fast", "paper").env.reward_mode == "paper"
+    assert pit_preset("fast", "paper").env.reward_mode == "paper"
     with pytest.raises(ValueError):
-        pit_train.preset("fastest")
+        pit_preset("fastest")
     with pytest.raises(ValueError):
         strategy.StrategyConfig(reward_mode="lap_time")
 
@@ -95,7 +96,7 @@ def test_cli_trains_exports_and_reports(tmp_path, capsys):
     assert report["gap_to_dp"] < 0.01  # the fast preset finds the optimum on these seeds
     assert report["steps_per_s"] > 0 and report["wall_s"] > 0
 
-    config = pit_train.preset("fast")
+    config = pit_preset("fast")
     template = PitMLP(hidden=config.hidden).init(jax.random.PRNGKey(0), jnp.zeros(config.env.obs_dim))
     params, meta = export.load_params(tmp_path / "pit.npz", template=template)
     assert meta["network"]["hidden"] == list(config.hidden) and meta["seeds"] == 2
@@ -162,7 +163,7 @@ def test_sharded_strategist_rejects_device_counts_that_do_not_divide():
 @pytest.mark.slow
 @pytest.mark.parametrize("reward", ["race_time"])
 def test_fast_preset_reaches_dp_over_eight_seeds(reward):
-    config = pit_train.preset("fast", reward)
+    config = pit_preset("fast", reward)
     table = strategy.default_lap_table()
     runner, _ = jax.jit(jax.vmap(pit_train.make_train(config)))(jax.random.split(jax.random.PRNGKey(7), 8))
     races = jax.jit(lambda p: pit_train.compare(config, p, table))(runner.train_state.params)
@@ -176,7 +177,7 @@ def test_fast_preset_reaches_dp_over_eight_seeds(reward):
 @pytest.mark.slow
 def test_paper_reward_as_printed_pits_every_lap():
     """Eq. 5 as printed pays +50 for every healthy stop: the policy learns to box each lap."""
-    config = dataclasses.replace(pit_train.preset("fast", "paper"), num_updates=20)
+    config = dataclasses.replace(pit_preset("fast", "paper"), num_updates=20)
     runner, _ = jax.jit(pit_train.make_train(config))(jax.random.PRNGKey(0))
     result = pit_train.evaluate(config, runner.train_state.params, strategy.synthetic_lap_table())
     assert int(result.stops) >= config.env.race_laps - 1

@@ -124,6 +124,7 @@ def test_learning_rate_axis_is_vmapped_beside_the_seeds(tmp_path, capsys):
     import jax
 
     from jaxrace.learn import pit as pit_train
+    from jaxrace.learn.presets import pit_preset
     from jaxrace.sim import strategy
 
     out = tmp_path / "lr"
@@ -140,7 +141,7 @@ def test_learning_rate_axis_is_vmapped_beside_the_seeds(tmp_path, capsys):
     assert any(not np.allclose(x, y) for x, y in zip(export.flatten_params(a).values(),
                                                      export.flatten_params(b).values()))
     # the preset's own rate inside the sweep trains exactly what the plain trainer trains
-    config = dataclasses.replace(pit_train.preset("fast"), num_updates=4)
+    config = dataclasses.replace(pit_preset("fast"), num_updates=4)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     env_params = strategy.StrategyParams(strategy.default_lap_table())
     plain = jax.jit(jax.vmap(lambda k: pit_train.make_train(config)(k, env_params)))(keys)
