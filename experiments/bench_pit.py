@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     rows = []
     for preset, reward in runs:
         report, _ = train_and_compare(pit_preset(preset, reward), seeds=args.seeds)
-        report.update({"preset": preset, "reward": reward})
+        report = report.with_about(preset=preset, reward=reward).to_dict()
         rows.append(report)
         print(f"  done {preset}/{reward} in {report['wall_s']:.1f} s", file=sys.stderr)
     sb3 = sb3_steps_per_s()

@@ -6,7 +6,8 @@ Floors (imports run down this list only; tests/package/test_layers.py checks eve
                     the scripted expert, the lap-level strategy env with its exact DP, calibration sampling
   jaxrace.io        files: parameter exports, resumable states, the atomic write, the human lap CSV
   jaxrace.learn     ppo, distributions, encoders, networks; the driver, strategist and joint trainers; the
-                    chunked host loop with callbacks; presets; artefacts (load/save exports, lap tables); sweeps
+                    chunked host loop with callbacks; presets; artefacts (load/save exports, lap tables);
+                    distributed (device meshes and processes)
   jaxrace.race      hierarchical races, held-out evaluation, the physical-limit reference, lap-table
                     calibration, race reports
   jaxrace.pipeline  runs into a folder as plain function calls: driver, strategist, joint, sweeps, `train all`

@@ -245,7 +245,7 @@ def _train_pit(args) -> dict:
         config = dataclasses.replace(config, num_updates=args.updates)
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
-                       figures=figures())
+                       figures=figures()).to_dict()
     if not args.json:
         _print_table(result)
     return result

@@ -47,7 +47,7 @@ def train_all(driver_config, out: Path, *, seed: int = 0, joint_preset_name: str
     if table_report is not None:
         write_table(table_path, table_report)
     pit = train_pit(out, pit_preset("fast"), table_spec=table_source, seeds=8, seed=seed, preset="fast",
-                    reward="race_time", force=True, callbacks=callbacks_for("pit", out), figures=figures)
+                    reward="race_time", force=True, callbacks=callbacks_for("pit", out), figures=figures).to_dict()
     report = {"driver": driver, "lap_table": table_source, "pit": pit}
     if figures is not None:
         metrics = out / "metrics.jsonl"
