@@ -3,7 +3,7 @@
 Pure functions (jit + vmap over tracks); the `jaxrace race` face prints and writes. A race starts from the
 grid, full and fresh, and runs `laps` laps or until the car crashes, stalls or hits the decision limit. The
 policy drives its mode (no exploration noise). Lap times are simulated seconds. The limit is the
-forward-backward profile on the minimum-curvature line (jaxrace.race.reference), a flying lap; the driver's mean
+forward-backward profile on the minimum-curvature line (jaxrace.sim.reference), a flying lap; the driver's mean
 is therefore taken over its flying laps (every lap after the first) when it completed two or more.
 """
 
@@ -18,7 +18,7 @@ from flax import struct
 from jaxrace.learn.artifacts import load_driver, saved_track_config
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
-from jaxrace.race import reference
+from jaxrace.sim import reference
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.wrappers import ActionRepeat
@@ -79,8 +79,19 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
 
     init = (state, obs, carry, jnp.zeros((), bool), jnp.zeros((laps,)))
     (state, _, _, _, lap_times), _ = jax.lax.scan(decide, init, None, max_decisions)
-    limits = reference.limit_lap_times(track, params)
     race = state.race
+    # The limit is timed at the mean fuel and tyre levels of the laps it is compared with (summarise: the flying
+    # laps 2..n, or the first lap when there is no flying lap). Levels are not recorded per lap here, so they are
+    # taken to fall in proportion to distance, from full and fresh at the start to the final state's levels (no
+    # pit stop is asked for unless `box` is given; with one, this estimate is off).
+    n = race.laps_done[0]
+    middle = jnp.where(n >= 2, 0.5 * (1 + n), 0.5) * track.length  # m from the line to the laps' middle
+    used = jnp.clip(middle / jnp.maximum(race.progress[0], 1e-6), 0.0, 1.0)
+    fuel = 1.0 - (1.0 - state.res.fuel[0]) * used
+    tire = 1.0 - (1.0 - state.res.tire[0]) * used
+    # min_time_steps=0: the race reports the min-curvature and centreline limits only
+    limits = reference.limit_lap_times(track, params, fuel=fuel, tire=tire, resource_mode=env.config.resource_mode,
+                                       min_time_steps=0)
     return RaceReport(
         laps_done=race.laps_done[0],
         distance=race.progress[0],
