@@ -90,6 +90,11 @@ def _add_train(sub) -> None:
     drv.add_argument("--box-rate", type=float, default=None,
                      help="probability that a decision on the approach to the pit entry asks for a stop "
                      "(teaches the pit lane; ~0.02 boxes ~40%% of laps)")
+    drv.add_argument("--teacher-line", choices=["centre", "min_curvature", "min_time"], default=None,
+                     help="the line the scripted teacher follows (default: the preset's, centre): a racing line "
+                     "is ~16 %% faster (experiments/results/bench_teacher.txt)")
+    drv.add_argument("--teacher-margin", type=float, default=None,
+                     help="metres between the teacher's racing line and the road edge (default 1.5)")
     drv.add_argument("--init-from", default=None, help="start the driver from this export (fine-tuning)")
     drv.add_argument("--resume", action="store_true",
                      help="driver, all, joint: continue the run in --out from its resume.npz (same flags), e.g. after "

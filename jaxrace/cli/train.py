@@ -102,7 +102,9 @@ def _driver_config(args):
 
     config = driver_preset(args.preset)
     overrides = {k: v for k, v in (("num_updates", args.updates), ("imitation_updates", args.imitation_updates),
-                                   ("num_envs", args.envs), ("box_request_rate", args.box_rate)) if v is not None}
+                                   ("num_envs", args.envs), ("box_request_rate", args.box_rate),
+                                   ("teacher_line", getattr(args, "teacher_line", None)),
+                                   ("teacher_line_margin", getattr(args, "teacher_margin", None))) if v is not None}
     try:
         return dataclasses.replace(config, **overrides)
     except ValueError as err:

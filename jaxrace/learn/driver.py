@@ -35,10 +35,13 @@ from jaxrace.errors import ConfigError
 from jaxrace.learn import ppo
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import Critic, DriverActor, ResetLSTM, box_state_input, from_env_action, to_env_action
-from jaxrace.sim import expert
+from jaxrace.sim import expert, reference
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
 from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels
+
+TEACHER_LINES = ("centre", "min_curvature", "min_time")
+LINE_BATCH = 8  # pool tracks whose racing lines are solved together
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,10 @@ class DriverConfig:
     imitation_lr: float = 3e-4
     dagger_fraction: float = 0.2  # beta (P[execute the expert's action]) falls 1 -> 0 over this share of imitation
     teacher_pace: float = 0.95  # the expert labels at this share of its target speed: a margin for the student
+    # the line the expert teaches: "centre" (pure pursuit on the centreline), or a racing line of
+    # jaxrace.sim.reference ("min_curvature", "min_time") with the expert's own speed profile on it
+    teacher_line: str = "centre"
+    teacher_line_margin: float = 1.5  # m between a racing line and the road edge (a car's half width at least)
     teacher_pedal_band: float = 5.0  # m/s; smoother pedal labels than the expert's default 2.0
     post_imitation_log_std: float = -3.0  # PPO's starting exploration noise (pre-tanh std ~0.05)
     critic_warmup_updates: int = 5  # PPO updates that fit only the critic
@@ -102,6 +109,10 @@ class DriverConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ConfigError(f"DriverConfig.{name} must be an integer >= 0, got {v!r}")
+        if not self.teacher_line_margin >= 0.0:
+            raise ConfigError(f"DriverConfig.teacher_line_margin must be >= 0 m, got {self.teacher_line_margin}")
+        if self.teacher_line not in TEACHER_LINES:
+            raise ConfigError(f"DriverConfig.teacher_line must be one of {TEACHER_LINES}, got {self.teacher_line!r}")
         if not 0.0 <= self.box_request_rate <= 1.0:
             raise ConfigError(f"DriverConfig.box_request_rate must be in [0, 1], got {self.box_request_rate}")
         if self.num_envs % self.ppo.num_minibatches:
@@ -144,21 +155,36 @@ class Transition:
 
 
 class ExpertTeacher:
-    """The scripted expert as teacher: pure pursuit on the centreline with its forward-backward speed profile,
-    labelling at `pace` of its target speed."""
+    """The scripted expert as teacher: pure pursuit on the centreline, or on a racing line (`line`:
+    "min_curvature" or "min_time", solved by jaxrace.sim.reference), with its forward-backward speed profile
+    on that line, labelling at `pace` of its target speed."""
 
-    def __init__(self, pace: float = 1.0, pedal_band: float = 2.0):
-        self.pace, self.pedal_band = pace, pedal_band
+    def __init__(self, pace: float = 1.0, pedal_band: float = 2.0, line: str = "centre", margin: float = 1.5):
+        if line not in TEACHER_LINES:
+            raise ConfigError(f"teacher line must be one of {TEACHER_LINES}, got {line!r}")
+        self.pace, self.pedal_band, self.line, self.margin = pace, pedal_band, line, margin
 
     def prepare(self, env_params):
-        """What labelling needs once per track pool: the speed profile of every pool track (by track id)."""
-        one = lambda t: expert.speed_profile(t, env_params)
-        return jax.jit(jax.vmap(one))(env_params.tracks)
+        """What labelling needs once per track pool, by track id: the speed profile of every pool track, or its
+        racing line (offsets and speeds, solved here). The solver's iterations run until every track of a batch
+        has converged, so the pool is solved a few tracks at a time (one vmap over 256 took 12 minutes)."""
+        def one(track):
+            if self.line == "centre":
+                return expert.speed_profile(track, env_params)
+            if self.line == "min_curvature":
+                offsets = reference.min_curvature_offsets(track, self.margin)
+            else:
+                offsets = reference.limit_lines(track, env_params, margin=self.margin)[1]["min_time"]
+            return expert.racing_line(track, env_params, offsets)
+
+        if self.line == "centre":
+            return jax.jit(jax.vmap(one))(env_params.tracks)
+        return jax.jit(lambda tracks: jax.lax.map(one, tracks, batch_size=LINE_BATCH))(env_params.tracks)
 
     def label(self, state, env_params, profiles):
-        """The env action (3,) [steer, throttle, brake] the expert takes in one env's state."""
-        return expert.expert_action(state, env_params, profiles[state.track_id], pace=self.pace,
-                                    pedal_band=self.pedal_band)[0]
+        """The env action (4,) the expert takes in one env's state (steer, throttle and brake are the labels)."""
+        profile = jax.tree_util.tree_map(lambda x: x[state.track_id], profiles)
+        return expert.expert_action(state, env_params, profile, pace=self.pace, pedal_band=self.pedal_band)[0]
 
 
 class DriverTrainer:
@@ -166,7 +192,8 @@ class DriverTrainer:
         self.config = config
         if env is None:
             env = RaceEnv(config.env_config())
-            teacher = ExpertTeacher(config.teacher_pace, config.teacher_pedal_band) if teacher is None else teacher
+            teacher = ExpertTeacher(config.teacher_pace, config.teacher_pedal_band, config.teacher_line,
+                                    config.teacher_line_margin) if teacher is None else teacher
         if teacher is None and (config.imitation_updates or config.bc_coef > 0):
             raise ConfigError("imitation_updates > 0 or bc_coef > 0 needs a teacher to label the env's states")
         self.env, self.teacher = env, teacher

@@ -19,12 +19,21 @@ from jaxrace.sim.wrappers import ActionRepeat
 RUN_UP = 150.0  # m before the line
 
 
-def place_before_line(env, track, params, run_up=RUN_UP, track_id=None):
-    """(state, expert profile): car 0 `run_up` m before the line, at the expert's fresh-tire speed there."""
+def place_before_line(env, track, params, run_up=RUN_UP, track_id=None, line: expert.Line | None = None):
+    """(state, expert profile): car 0 `run_up` m before the line, at the expert's fresh-tire speed there; with a
+    `line` (expert.Line), on that line at its speed, and the profile returned is the line."""
     _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params, track_id=track_id)
-    profile = expert.speed_profile(track, params)
+    profile = expert.speed_profile(track, params) if line is None else line
     xy, heading, idx = tracks.point_at(track, jnp.full((1,), -run_up))
-    car = state.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading, speed=profile[idx])
+    speed = profile[idx] if line is None else line.speed[idx]
+    if line is not None:  # on the line, pointing along it (a car launched across its line slides off)
+        nxt = (idx + 1) % track.num_points
+        normal = lambda i: jnp.stack([-jnp.sin(track.heading[i]), jnp.cos(track.heading[i])], axis=-1)  # noqa: E731
+        here = track.xy[idx] + line.offsets[idx][:, None] * normal(idx)
+        ahead = track.xy[nxt] + line.offsets[nxt][:, None] * normal(nxt)
+        heading = jnp.arctan2(ahead[:, 1] - here[:, 1], ahead[:, 0] - here[:, 0])
+        xy = xy + line.offsets[idx][:, None] * normal(idx)
+    car = state.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading, speed=speed)
     s, lateral, index, _ = jax.vmap(tracks.project, (None, 0))(track, xy)
     race = state.race.replace(progress=jnp.full((1,), -run_up), s=s, lateral=lateral, index=index)
     return state.replace(car=car, race=race), profile

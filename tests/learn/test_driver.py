@@ -11,6 +11,7 @@ import pytest
 
 from jaxrace import cli
 from jaxrace.cli.args import parse_seeds
+from jaxrace.errors import ConfigError
 from jaxrace.learn import driver as train
 from jaxrace.learn.artifacts import load_driver
 from jaxrace.learn.presets import driver_preset
@@ -117,3 +118,20 @@ def test_summary_counts_laps_and_flying_lap_means():
     assert s["lap_time_ratio"] == pytest.approx((31 / 25 + 41 / 20) / 2)
     assert s["crashes"] == 1 and s["races_finished"] == 1
 
+
+def test_teacher_on_a_racing_line_labels_a_pool():
+    from jaxrace.learn.driver import ExpertTeacher
+    from jaxrace.sim import expert
+    from jaxrace.sim.env import EnvConfig, RaceEnv
+
+    env = RaceEnv(EnvConfig(num_cars=1, frame_size=0))
+    params = env.default_params()
+    pool = env.with_track_pool(params, jax.random.PRNGKey(0), 2)
+    teacher = ExpertTeacher(line="min_curvature")
+    lines = teacher.prepare(pool)
+    assert isinstance(lines, expert.Line) and lines.offsets.shape == (2, pool.tracks.xy.shape[1])
+    _, state = env.reset(jax.random.PRNGKey(1), pool)
+    action = teacher.label(state, pool, lines)
+    assert action.shape == (4,) and bool(jnp.all(jnp.isfinite(action)))
+    with pytest.raises(ConfigError, match="teacher line"):
+        ExpertTeacher(line="apex")

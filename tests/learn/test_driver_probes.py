@@ -81,7 +81,7 @@ class ProbeTeacher:
         return ()
 
     def label(self, state, env_params, context):
-        return jnp.stack([TARGET * state.cue, 0.5, 0.25])  # env action: steer, throttle, brake
+        return jnp.stack([TARGET * state.cue, 0.5, 0.25, 0.0])  # env action: steer, throttle, brake, box
 
 
 CONFIG = DriverConfig(
