@@ -69,7 +69,7 @@ def old_profile(ds, kappa, params, grip_scale=1.0, fuel=1.0):
 def old_objective_problem(track, margin=reference.MARGIN):
     """The previous objective, sum |p[i+1] - 2 p[i] + p[i-1]|^2 with p = centre + alpha n, as |A alpha - b|^2."""
     n = track.num_points
-    normal = reference._normals(track)
+    normal = reference.normals(track)
     eye = jnp.eye(n)
     d2 = jnp.roll(eye, -1, axis=0) - 2 * eye + jnp.roll(eye, 1, axis=0)  # (d2 @ y)[i] = y[i+1] - 2 y[i] + y[i-1]
     a = jnp.concatenate([d2 * normal[None, :, 0], d2 * normal[None, :, 1]])
@@ -140,7 +140,7 @@ def main(argv=None):
     vm = jax.vmap
     # the previous yardstick
     old_alpha, t_old_solve = timed(jax.jit(vm(old_adam_offsets)), pool)
-    old_geom = jax.jit(vm(lambda t, a: old_profile(*reference._closed_geometry(reference.line_xy(t, a)), params,
+    old_geom = jax.jit(vm(lambda t, a: old_profile(*reference.closed_geometry(reference.line_xy(t, a)), params,
                                                    t.friction)))
     centre_old = np.asarray(old_geom(pool, jnp.zeros_like(old_alpha)))
     adam_old = np.asarray(old_geom(pool, old_alpha))
@@ -161,7 +161,7 @@ def main(argv=None):
     (mt, _), t_mt = timed(search, pool, mc)
     min_time = np.minimum(np.asarray(lap(pool, mt)), min_curv)
 
-    energy = jax.jit(vm(lambda t, a: reference.curvature_energy(t.xy, offset=a[:, None] * reference._normals(t))))
+    energy = jax.jit(vm(lambda t, a: reference.curvature_energy(t.xy, offset=a[:, None] * reference.normals(t))))
     e_centre, e_old, e_mc, e_mt, e_frozen = (np.asarray(energy(pool, a))
                                              for a in (jnp.zeros_like(mc), old_alpha, mc, mt, mc_frozen))
 
@@ -189,7 +189,7 @@ def main(argv=None):
         f"{100 * np.max(min_time / min_curv - 1):+.2f} %)")
     say(f"  new profile vs old on the centreline: {100 * np.mean(centre / centre_old - 1):+.2f} %; on the adam line: "
         f"{100 * np.mean(adam_new / adam_old - 1):+.2f} %")
-    poly = jax.jit(vm(lambda t, a: reference.limit_profile(*reference._closed_geometry(reference.line_xy(t, a)),
+    poly = jax.jit(vm(lambda t, a: reference.limit_profile(*reference.closed_geometry(reference.line_xy(t, a)),
                                                            params, t.friction)[1]))
     say("  the new profile on the old geometry (polyline, turning-angle curvature at the 256 points), mean: "
         + ", ".join(f"{name} {np.asarray(poly(pool, a)).mean():.3f}" for name, a in
@@ -232,7 +232,7 @@ def main(argv=None):
     beta = np.arctan(0.5 * np.tan(steer.max_steer))
     k_steer = np.cos(beta) * np.tan(steer.max_steer) / steer.wheelbase
     kmax = jax.jit(vm(lambda t, a: jnp.max(jnp.abs(reference.spline_samples(
-        t.xy, reference.SUBSTEPS, a[:, None] * reference._normals(t))[1]))))
+        t.xy, reference.SUBSTEPS, a[:, None] * reference.normals(t))[1]))))
     say(f"max |kappa| (1/m): centreline {float(jnp.max(kmax(pool, jnp.zeros_like(mc)))):.4f}, min_curv "
         f"{float(jnp.max(kmax(pool, mc))):.4f}, min_time {float(jnp.max(kmax(pool, mt))):.4f}; the steering allows "
         f"{k_steer:.4f}")

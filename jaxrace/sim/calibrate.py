@@ -12,7 +12,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from jaxrace.sim import expert, resources
+from jaxrace.sim import expert, reference, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.wrappers import ActionRepeat
 
@@ -27,12 +27,10 @@ def place_before_line(env, track, params, run_up=RUN_UP, track_id=None, line: ex
     xy, heading, idx = tracks.point_at(track, jnp.full((1,), -run_up))
     speed = profile[idx] if line is None else line.speed[idx]
     if line is not None:  # on the line, pointing along it (a car launched across its line slides off)
-        nxt = (idx + 1) % track.num_points
-        normal = lambda i: jnp.stack([-jnp.sin(track.heading[i]), jnp.cos(track.heading[i])], axis=-1)  # noqa: E731
-        here = track.xy[idx] + line.offsets[idx][:, None] * normal(idx)
-        ahead = track.xy[nxt] + line.offsets[nxt][:, None] * normal(nxt)
+        points = reference.line_xy(track, line.offsets)
+        here, ahead = points[idx], points[(idx + 1) % track.num_points]
         heading = jnp.arctan2(ahead[:, 1] - here[:, 1], ahead[:, 0] - here[:, 0])
-        xy = xy + line.offsets[idx][:, None] * normal(idx)
+        xy = xy + (here - track.xy[idx])
     car = state.car.replace(x=xy[:, 0], y=xy[:, 1], yaw=heading, speed=speed)
     s, lateral, index, _ = jax.vmap(tracks.project, (None, 0))(track, xy)
     race = state.race.replace(progress=jnp.full((1,), -run_up), s=s, lateral=lateral, index=index)

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxrace.sim import resources
+from jaxrace.sim import reference, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.car import GRAVITY
 
@@ -30,14 +30,8 @@ class Line:
 def line_geometry(track: tracks.Track, offsets):
     """(ds, |kappa|) of the closed line through the centreline points moved by `offsets` along the normals:
     ds[i] from point i to i + 1, curvature from the turning angle at each point."""
-    normal = jnp.stack([-jnp.sin(track.heading), jnp.cos(track.heading)], axis=-1)
-    xy = track.xy + offsets[:, None] * normal
-    seg = jnp.roll(xy, -1, axis=0) - xy
-    ds = jnp.linalg.norm(seg, axis=-1)
-    back = jnp.roll(seg, 1, axis=0)
-    turn = jnp.arctan2(seg[:, 1], seg[:, 0]) - jnp.arctan2(back[:, 1], back[:, 0])
-    turn = (turn + jnp.pi) % (2 * jnp.pi) - jnp.pi
-    return ds, jnp.abs(turn) / jnp.maximum(0.5 * (ds + jnp.roll(ds, 1)), 1e-6)
+    ds, kappa = reference.closed_geometry(reference.line_xy(track, offsets))
+    return ds, jnp.abs(kappa)
 
 
 def racing_line(track: tracks.Track, params, offsets, mu_scale: float = 1.0, margin: float = 0.92) -> Line:

@@ -45,7 +45,7 @@ MIN_TIME_LR = 0.01  # m, Adam's peak step on the offsets (warm-up over the first
 MIN_TIME_SMOOTH = 0.03  # width of the softened caps in the profile the min-time search differentiates
 
 
-def _closed_geometry(xy):
+def closed_geometry(xy):
     """Segment lengths and curvature (from the turning angle at each point) of a closed polyline."""
     nxt, prv = jnp.roll(xy, -1, axis=0), jnp.roll(xy, 1, axis=0)
     seg = nxt - xy
@@ -283,13 +283,13 @@ def lsq_gradient(a, b, x):
 # -- lines -----------------------------------------------------------------------------------------------------
 
 
-def _normals(track: Track):
+def normals(track: Track):
     return jnp.stack([-jnp.sin(track.heading), jnp.cos(track.heading)], axis=-1)
 
 
 def line_xy(track: Track, alpha):
     """Points of the line with lateral offsets alpha (left positive) from the centreline."""
-    return track.xy + alpha[:, None] * _normals(track)
+    return track.xy + alpha[:, None] * normals(track)
 
 
 def offset_bounds(track: Track, margin: float = MARGIN):
@@ -307,9 +307,9 @@ def curvature_subproblem(track: Track, alpha_ref, margin: float = MARGIN, full: 
     r' and ds from the reference line, r'' linear in alpha (the normal's bending included). Both equal the
     reference line's own rho at alpha = alpha_ref."""
     d1m, d2m = (jnp.asarray(m, jnp.float32) for m in _derivative_matrices(track.num_points))
-    nx, ny = _normals(track)[:, 0], _normals(track)[:, 1]
+    nx, ny = normals(track)[:, 0], normals(track)[:, 1]
     c1, c2 = _knot_derivatives(track.xy)
-    o1, o2 = _knot_derivatives(alpha_ref[:, None] * _normals(track))
+    o1, o2 = _knot_derivatives(alpha_ref[:, None] * normals(track))
     r1 = c1 + o1
     speed = _norm(r1)
     scale = speed**-2.5
@@ -437,7 +437,7 @@ def line_lap_time(track: Track, alpha, params, grip_scale=None, fuel=1.0, subste
     """Limit lap time (s) on the line with offsets alpha. grip_scale: (N,) per track point (default the road's
     friction, fresh tyres)."""
     grip_scale = track.friction if grip_scale is None else grip_scale
-    ds, kappa, knot = spline_samples(track.xy, substeps, alpha[:, None] * _normals(track))
+    ds, kappa, knot = spline_samples(track.xy, substeps, alpha[:, None] * normals(track))
     _, lap = limit_profile(ds, kappa, params, grip_scale[knot], fuel, smooth)
     return lap
 

@@ -22,7 +22,7 @@ def test_circle_matches_the_closed_form():
     radius, n = 60.0, 400
     theta = jnp.linspace(0, 2 * jnp.pi, n, endpoint=False)
     xy = radius * jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
-    ds, kappa = reference._closed_geometry(xy)
+    ds, kappa = reference.closed_geometry(xy)
     v, lap = jax.jit(reference.limit_profile)(ds, kappa, PARAMS)
     car = PARAMS.car
     mass = car.mass + PARAMS.resources.fuel_mass
