@@ -235,23 +235,6 @@ def start_state(fuel=1.0, tire=1.0, lap=0, scale=1.0) -> StrategyState:
     )
 
 
-def reset(key: jax.Array, table: LapTable, config: StrategyConfig) -> tuple[jax.Array, StrategyState]:
-    k_start, k_scale = jax.random.split(key)
-    lo, hi = config.length_scale
-    scale = jax.random.uniform(k_scale, minval=lo, maxval=hi) if hi > lo else lo
-    if config.random_starts:
-        k_lap, k_fuel, k_tire = jax.random.split(k_start, 3)
-        state = start_state(
-            fuel=jax.random.uniform(k_fuel, minval=0.2, maxval=1.0),
-            tire=jax.random.uniform(k_tire, minval=0.1, maxval=1.0),
-            lap=jax.random.randint(k_lap, (), 0, config.race_laps),
-            scale=scale,
-        )
-    else:
-        state = start_state(scale=scale)
-    return observe(state, table, config), state
-
-
 def paper_reward(action: jax.Array, fuel: jax.Array, tire: jax.Array, swapped: bool) -> jax.Array:
     """Eq. 5 of the source paper, on the levels at the decision (pit entry).
 
