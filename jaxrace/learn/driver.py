@@ -168,18 +168,17 @@ class ExpertTeacher:
         """What labelling needs once per track pool, by track id: the speed profile of every pool track, or its
         racing line (offsets and speeds, solved here). The solver's iterations run until every track of a batch
         has converged, so the pool is solved a few tracks at a time (one vmap over 256 took 12 minutes)."""
-        def one(track):
-            if self.line == "centre":
-                return expert.speed_profile(track, env_params)
+        if self.line == "centre":
+            return jax.jit(jax.vmap(lambda track: expert.speed_profile(track, env_params)))(env_params.tracks)
+
+        def line(track):
             if self.line == "min_curvature":
                 offsets = reference.min_curvature_offsets(track, self.margin)
             else:
                 offsets = reference.limit_lines(track, env_params, margin=self.margin)[1]["min_time"]
             return expert.racing_line(track, env_params, offsets)
 
-        if self.line == "centre":
-            return jax.jit(jax.vmap(one))(env_params.tracks)
-        return jax.jit(lambda tracks: jax.lax.map(one, tracks, batch_size=LINE_BATCH))(env_params.tracks)
+        return jax.jit(lambda tracks: jax.lax.map(line, tracks, batch_size=LINE_BATCH))(env_params.tracks)
 
     def label(self, state, env_params, profiles):
         """The env action (4,) the expert takes in one env's state (steer, throttle and brake are the labels)."""
@@ -499,6 +498,14 @@ def make_train(config: DriverConfig, env=None, teacher=None):
     return train
 
 
+def env_shardings(devices):
+    """(split over the env axis, replicated): the two placements of a runner's arrays on a 1-D mesh."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(devices, ("env",))
+    return NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+
+
 def shard_runner(runner: Runner, devices) -> Runner:
     """Place the env batch across `devices` (a 1-D mesh over the env axis); parameters are replicated.
 
@@ -508,10 +515,7 @@ def shard_runner(runner: Runner, devices) -> Runner:
     """
     if len(devices) == 1:
         return runner
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    mesh = Mesh(devices, ("env",))
-    batch, replicated = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+    batch, replicated = env_shardings(devices)
     put_batch = lambda tree: jax.device_put(tree, batch)
     return runner.replace(
         train_state=jax.device_put(runner.train_state, replicated),

@@ -31,7 +31,7 @@ from flax.training.train_state import TrainState
 from jaxrace.errors import ConfigError
 from jaxrace.learn import ppo
 from jaxrace.learn.distributions import categorical
-from jaxrace.learn.driver import DriverConfig, DriverTrainer, Runner
+from jaxrace.learn.driver import DriverConfig, DriverTrainer, Runner, env_shardings
 from jaxrace.learn.networks import PitMLP
 from jaxrace.sim.observe import LAP_REFERENCE_SPEED, observe_levels
 
@@ -129,10 +129,7 @@ class JointTrainer(DriverTrainer):
         runner = super().shard(runner, devices)
         if len(devices) == 1:
             return runner
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        mesh = Mesh(devices, ("env",))
-        batch, replicated = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+        batch, replicated = env_shardings(devices)
         side = runner.side
         return runner.replace(side=side.replace(train_state=jax.device_put(side.train_state, replicated),
                                                 due=jax.device_put(side.due, batch),

@@ -81,8 +81,7 @@ class StrategistReport:
         best = self.best_seed_index
         return {
             "seeds": self.seeds,
-            "t_total": {"learned": self.learned_mean, **{name: ref[name].t_total for name in
-                                                         ("dp_optimal", "best_threshold", "never_pit", "seed_rule")}},
+            "t_total": {"learned": self.learned_mean, **{name: ref[name].t_total for name in REFERENCES}},
             "dnf": {"learned_seeds": sum(r.dnf for r in self.learned), "never_pit": ref["never_pit"].dnf,
                     "best_threshold": ref["best_threshold"].dnf, "seed_rule": ref["seed_rule"].dnf},
             "gap_to_dp": self.gap_to_dp,
