@@ -136,4 +136,5 @@ class JaxRaceEnv(gymnasium.Env):
 
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="jaxrace.gym:JaxRaceEnv")
+    gymnasium.register(id=ENV_ID, entry_point="jaxrace.gym:JaxRaceEnv",
+                       vector_entry_point="jaxrace.gym_vector:JaxRaceVectorEnv")

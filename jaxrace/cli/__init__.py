@@ -69,7 +69,8 @@ def _add_train(sub) -> None:
     p.add_argument("--out", default=None, help="run directory (default runs/LAYER, make train: runs/default)")
     p.add_argument("--force", action="store_true", help="replace existing exports in --out")
     p.add_argument("--preset", default=None,
-                   help="driver: default | small | tiny (default: default); pit: fast | paper (default: fast)")
+                   help="driver: default | racing | small | tiny (default: default; racing: taught on the "
+                   "min-curvature line); pit: fast | paper (default: fast)")
     p.add_argument("--updates", type=non_negative_int, default=None,
                    help="override the preset's PPO updates (driver: 0 = imitation only)")
     p.add_argument("--tensorboard", default=None, metavar="DIR",
@@ -94,7 +95,20 @@ def _add_train(sub) -> None:
                      help="the line the scripted teacher follows (default: the preset's, centre): a racing line "
                      "is ~16 %% faster (experiments/results/bench_teacher.txt)")
     drv.add_argument("--teacher-margin", type=float, default=None,
-                     help="metres between the teacher's racing line and the road edge (default 1.5)")
+                     help="metres between the teacher's racing line and the road edge (default: the preset's, 1.5; "
+                     "racing: 3)")
+    drv.add_argument("--teacher-brake", type=float, default=None,
+                     help="share of the car's braking the teacher's speed profile plans with (default: the preset's, "
+                     "1; racing: 0.7; < 1 brakes earlier)")
+    drv.add_argument("--view-metres", type=float, default=None,
+                     help="width of the driver's camera view in metres (default: the preset's, 80; racing: 110; "
+                     "the car sits 78 %% of the way down, so it sees ~0.68x this far ahead)")
+    drv.add_argument("--random-start", type=float, default=None,
+                     help="share of training episodes that start anywhere on the lap at speed, not on the grid "
+                     "(default: the preset's, 0; racing: 0.3)")
+    drv.add_argument("--steer-grip", type=float, default=None,
+                     help="speed-sensitive steering: full lock asks this multiple of the road grip (default: the "
+                     "preset's, 0 = a fixed ratio; racing: 1.5)")
     drv.add_argument("--init-from", default=None, help="start the driver from this export (fine-tuning)")
     drv.add_argument("--resume", action="store_true",
                      help="driver, all, joint: continue the run in --out from its resume.npz (same flags), e.g. after "
@@ -141,7 +155,8 @@ def _add_race(sub) -> None:
     p.add_argument("--versus", default=None, metavar="DRIVER,PIT",
                    help="another driver + strategist pair (e.g. the layers trained apart) raced hierarchically on "
                    "the same tracks in the same run, ranked and compared track by track")
-    p.add_argument("--out", default=None, help="folder for race.json, race.md and the PNG plots")
+    p.add_argument("--out", default=None, help="folder for race.json, race.md and the PNG plots (without --pit: "
+                   "race.json and track_map.png, the first track with the driven path coloured by speed)")
     p.add_argument("--gif", default=None, help="also write a GIF of the hierarchical agent's pit-stop lap")
     p.add_argument("--force", action="store_true", help="replace files in --out")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")

@@ -104,7 +104,11 @@ def _driver_config(args):
     overrides = {k: v for k, v in (("num_updates", args.updates), ("imitation_updates", args.imitation_updates),
                                    ("num_envs", args.envs), ("box_request_rate", args.box_rate),
                                    ("teacher_line", getattr(args, "teacher_line", None)),
-                                   ("teacher_line_margin", getattr(args, "teacher_margin", None))) if v is not None}
+                                   ("teacher_line_margin", getattr(args, "teacher_margin", None)),
+                                   ("teacher_brake_scale", getattr(args, "teacher_brake", None)),
+                                   ("steer_grip", getattr(args, "steer_grip", None)),
+                                   ("view_metres", getattr(args, "view_metres", None)),
+                                   ("random_start", getattr(args, "random_start", None))) if v is not None}
     try:
         return dataclasses.replace(config, **overrides)
     except ValueError as err:

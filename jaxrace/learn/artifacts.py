@@ -27,7 +27,7 @@ def driver_metadata(config, seed: int) -> dict:
         "network": {"class": "DriverActor", "encoder": config.encoder, "hidden": config.hidden,
                     "extra_inputs": 1 if config.box_input else 0},
         "env": {"frame_size": config.frame_size, "view_metres": config.view_metres,
-                "action_repeat": config.action_repeat},
+                "action_repeat": config.action_repeat, "steer_grip": config.steer_grip},
         "config": export.config_to_dict(config),
         "seed": seed,
     }
@@ -60,6 +60,12 @@ def saved_track_config(meta: dict) -> TrackConfig:
     # JSON turned the config's tuples into lists: back to tuples, so the static config stays hashable
     saved = meta.get("config", {}).get("track", {})
     return TrackConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+
+
+def saved_steer_grip(meta: dict) -> float:
+    """The steering ratio a driver was trained with (EnvConfig.steer_grip); exports from before it existed
+    drove a fixed ratio (0)."""
+    return float(meta.get("env", {}).get("steer_grip", 0.0))
 
 
 # ------------------------------------------------------------------------------------------- strategists

@@ -38,7 +38,7 @@ from jaxrace.learn.networks import Critic, DriverActor, ResetLSTM, box_state_inp
 from jaxrace.sim import expert, reference
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
-from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels
+from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels, RandomStart
 
 TEACHER_LINES = ("centre", "min_curvature", "min_time")
 LINE_BATCH = 8  # pool tracks whose racing lines are solved together
@@ -62,6 +62,9 @@ class DriverConfig:
     teacher_line: str = "centre"
     teacher_line_margin: float = 1.5  # m between a racing line and the road edge (a car's half width at least)
     teacher_pedal_band: float = 5.0  # m/s; smoother pedal labels than the expert's default 2.0
+    # the share of the car's braking the teacher's speed profile plans with: < 1 brakes earlier and gentler, so
+    # a student that starts braking a little late can still make the corner
+    teacher_brake_scale: float = 1.0
     post_imitation_log_std: float = -3.0  # PPO's starting exploration noise (pre-tanh std ~0.05)
     critic_warmup_updates: int = 5  # PPO updates that fit only the critic
     # During PPO, a behaviour-cloning term keeps the policy near the expert's labels (as DAPG does): weight
@@ -73,6 +76,11 @@ class DriverConfig:
     hidden: int = 256
     frame_size: int = 64
     view_metres: float = 80.0
+    # The car's steering ratio (EnvConfig.steer_grip). 0: fixed, as every driver before the racing preset. 1.5
+    # (the racing preset): full lock asks 1.5x the road grip at any speed above ~11 m/s; with a fixed ratio the
+    # whole grip lies within ~7 % of the steering range at 35 m/s, and a student's small steering error leaves
+    # nothing for the brakes (experiments/results/steering_noise.txt).
+    steer_grip: float = 0.0
     num_laps: int = 2  # per training episode
     max_decisions: int = 800  # per training episode (truncation)
     track_pool: int = 256
@@ -80,6 +88,9 @@ class DriverConfig:
     # drive a worn set and a light tank too, as the strategist will leave it
     start_fuel: tuple | None = (0.3, 1.0)
     start_tire: tuple | None = (0.05, 1.0)
+    # the share of training episodes that start anywhere on the lap at speed (sim.wrappers.RandomStart), not
+    # on the grid: every corner is met at racing speed, not only after a clean lap
+    random_start: float = 0.0
     crash_cost: float = 50.0  # the training env's one-off crash penalty (EnvParams.race.crash_cost)
     # Box requests during training, so the driver learns the pit lane as the strategist will send it there:
     # the probability that a decision inside the approach (decision point to pit entry) asks for a stop; the
@@ -109,10 +120,17 @@ class DriverConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ConfigError(f"DriverConfig.{name} must be an integer >= 0, got {v!r}")
+        if not self.steer_grip >= 0.0:
+            raise ConfigError(f"DriverConfig.steer_grip must be >= 0 (0 = a fixed steering ratio), got "
+                              f"{self.steer_grip}")
+        if not 0.0 < self.teacher_brake_scale <= 1.0:
+            raise ConfigError(f"DriverConfig.teacher_brake_scale must be in (0, 1], got {self.teacher_brake_scale}")
         if not self.teacher_line_margin >= 0.0:
             raise ConfigError(f"DriverConfig.teacher_line_margin must be >= 0 m, got {self.teacher_line_margin}")
         if self.teacher_line not in TEACHER_LINES:
             raise ConfigError(f"DriverConfig.teacher_line must be one of {TEACHER_LINES}, got {self.teacher_line!r}")
+        if not 0.0 <= self.random_start <= 1.0:
+            raise ConfigError(f"DriverConfig.random_start must be in [0, 1], got {self.random_start}")
         if not 0.0 <= self.box_request_rate <= 1.0:
             raise ConfigError(f"DriverConfig.box_request_rate must be in [0, 1], got {self.box_request_rate}")
         if self.num_envs % self.ppo.num_minibatches:
@@ -122,7 +140,8 @@ class DriverConfig:
             )
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(num_cars=1, track=self.track, frame_size=self.frame_size, view_metres=self.view_metres)
+        return EnvConfig(num_cars=1, track=self.track, frame_size=self.frame_size, view_metres=self.view_metres,
+                         steer_grip=self.steer_grip)
 
 
 @struct.dataclass
@@ -159,24 +178,27 @@ class ExpertTeacher:
     "min_curvature" or "min_time", solved by jaxrace.sim.reference), with its forward-backward speed profile
     on that line, labelling at `pace` of its target speed."""
 
-    def __init__(self, pace: float = 1.0, pedal_band: float = 2.0, line: str = "centre", margin: float = 1.5):
+    def __init__(self, pace: float = 1.0, pedal_band: float = 2.0, line: str = "centre", margin: float = 1.5,
+                 brake_scale: float = 1.0):
         if line not in TEACHER_LINES:
             raise ConfigError(f"teacher line must be one of {TEACHER_LINES}, got {line!r}")
         self.pace, self.pedal_band, self.line, self.margin = pace, pedal_band, line, margin
+        self.brake_scale = brake_scale
 
     def prepare(self, env_params):
         """What labelling needs once per track pool, by track id: the speed profile of every pool track, or its
         racing line (offsets and speeds, solved here). The solver's iterations run until every track of a batch
         has converged, so the pool is solved a few tracks at a time (one vmap over 256 took 12 minutes)."""
         if self.line == "centre":
-            return jax.jit(jax.vmap(lambda track: expert.speed_profile(track, env_params)))(env_params.tracks)
+            profile = lambda track: expert.speed_profile(track, env_params, brake_scale=self.brake_scale)
+            return jax.jit(jax.vmap(profile))(env_params.tracks)
 
         def line(track):
             if self.line == "min_curvature":
                 offsets = reference.min_curvature_offsets(track, self.margin)
             else:
                 offsets = reference.limit_lines(track, env_params, margin=self.margin)[1]["min_time"]
-            return expert.racing_line(track, env_params, offsets)
+            return expert.racing_line(track, env_params, offsets, brake_scale=self.brake_scale)
 
         return jax.jit(lambda tracks: jax.lax.map(line, tracks, batch_size=LINE_BATCH))(env_params.tracks)
 
@@ -191,14 +213,17 @@ class DriverTrainer:
         self.config = config
         if env is None:
             env = RaceEnv(config.env_config())
-            teacher = ExpertTeacher(config.teacher_pace, config.teacher_pedal_band, config.teacher_line,
-                                    config.teacher_line_margin) if teacher is None else teacher
+            if teacher is None:
+                teacher = ExpertTeacher(config.teacher_pace, config.teacher_pedal_band, config.teacher_line,
+                                        config.teacher_line_margin, config.teacher_brake_scale)
         if teacher is None and (config.imitation_updates or config.bc_coef > 0):
             raise ConfigError("imitation_updates > 0 or bc_coef > 0 needs a teacher to label the env's states")
         self.env, self.teacher = env, teacher
         inner = self.env
         if config.start_fuel is not None or config.start_tire is not None:
             inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
+        if config.random_start > 0:
+            inner = RandomStart(inner, config.random_start)
         self.wrapped = AutoReset(ActionRepeat(inner, config.action_repeat))
         self.actor = DriverActor(encoder=config.encoder, hidden=config.hidden,
                                  extra_inputs=1 if config.box_input else 0)

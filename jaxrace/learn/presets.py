@@ -10,16 +10,21 @@ from jaxrace.learn.driver import DriverConfig
 from jaxrace.learn.pit import PAPER_PPO, PitTrainConfig
 from jaxrace.sim.strategy import StrategyConfig
 
-DRIVER_PRESETS = ("default", "small", "tiny")
+DRIVER_PRESETS = ("default", "racing", "small", "tiny")
 JOINT_PRESETS = ("default", "tiny")
 VALIDATION_SEEDS = range(2000, 2010)  # model selection only: never the held-out seeds a report races
 PIT_PRESETS = ("fast", "paper")
 
 
 def driver_preset(name: str) -> DriverConfig:
-    """default: what `make train` runs; small: a few minutes; tiny: seconds (tests)."""
+    """default: what `make train` runs; racing: taught on the min-curvature line (speed-sensitive steering, a
+    gentler braking plan, a wider camera, starts anywhere on the lap; experiments/results/driver_racing/);
+    small: a few minutes; tiny: seconds (tests)."""
     if name == "default":
         return DriverConfig()
+    if name == "racing":
+        return DriverConfig(teacher_line="min_curvature", teacher_line_margin=3.0, teacher_brake_scale=0.7,
+                            steer_grip=1.5, view_metres=110.0, random_start=0.3)
     if name == "small":
         return DriverConfig(num_updates=40, imitation_updates=40, track_pool=16)
     if name == "tiny":
@@ -66,5 +71,6 @@ def joint_preset(name: str) -> joint.JointConfig:
 def joint_on_driver(config: joint.JointConfig, driver: DriverConfig) -> joint.JointConfig:
     """The joint config with the driver's architecture, frames and tracks (what `train all` warm-starts from)."""
     same = {name: getattr(driver, name) for name in ("encoder", "hidden", "frame_size", "view_metres",
-                                                      "action_repeat", "track", "track_pool", "track_seed")}
+                                                      "action_repeat", "steer_grip", "track", "track_pool",
+                                                      "track_seed")}
     return dataclasses.replace(config, driver=dataclasses.replace(config.driver, **same))

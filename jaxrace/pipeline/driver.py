@@ -36,9 +36,10 @@ def start_from(runner, stem: Path, config):
     meta = export.load_metadata(stem)
     if meta.get("layer") != "driver":
         raise ConfigError(f"warm start {stem}.json is not a driver export")
-    for key in ("frame_size", "view_metres", "action_repeat"):
-        if meta["env"].get(key) != getattr(config, key):
-            raise ConfigError(f"warm start {stem}: the export's {key} is {meta['env'].get(key)}, this run's "
+    saved = {**meta["env"], "steer_grip": artifacts.saved_steer_grip(meta)}
+    for key in ("frame_size", "view_metres", "action_repeat", "steer_grip"):
+        if saved.get(key) != getattr(config, key):
+            raise ConfigError(f"warm start {stem}: the export's {key} is {saved.get(key)}, this run's "
                               f"{getattr(config, key)}")
     try:
         actor, _ = export.load_params(stem, template=runner.train_state.params["actor"])

@@ -4,21 +4,24 @@ Pure functions (jit + vmap over tracks); the `jaxrace race` face prints and writ
 grid, full and fresh, and runs `laps` laps or until the car crashes, stalls or hits the decision limit. The
 policy drives its mode (no exploration noise). Lap times are simulated seconds. The limit is the
 forward-backward profile on the minimum-curvature line (jaxrace.sim.reference), a flying lap; the driver's mean
-is therefore taken over its flying laps (every lap after the first) when it completed two or more.
+is therefore taken over its flying laps (every lap after the first) when it completed two or more. Beside it:
+the minimum-lap-time line's limit, and the scripted expert (pure pursuit on the centreline at its full pace, the
+race report's expert driver) raced on the same tracks from the same grid.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxrace.learn.artifacts import load_driver, saved_track_config
+from jaxrace.learn.artifacts import load_driver, saved_steer_grip, saved_track_config
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
-from jaxrace.sim import reference
+from jaxrace.sim import calibrate, expert, reference
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.wrappers import ActionRepeat
@@ -34,6 +37,11 @@ class RaceReport:
     finished: jax.Array  # (R,) bool
     limit_lap_time: jax.Array  # (R,) s, min-curvature FB limit
     centreline_limit_lap_time: jax.Array  # (R,) s
+    min_time_limit_lap_time: jax.Array  # (R,) s, min-lap-time line's FB limit
+    expert_lap_times: jax.Array  # (R, laps) s, the scripted expert's race on the same track; 0 = not completed
+    path: jax.Array  # (R, T, 3) the driver's x, y (m) and speed (m/s) at each decision; NaN after the race
+    expert_path: jax.Array  # (R, T', 2) the expert's x, y every `action_repeat` steps; NaN after its race
+    line: jax.Array  # (R, N, 2) the min-curvature line's points
 
 
 def held_out_track(seed, cfg: tracks.TrackConfig) -> tracks.Track:
@@ -56,29 +64,51 @@ def driver_policy(actor: DriverActor, actor_params):
     return act, ResetLSTM.initial_carry(1, actor.hidden)
 
 
-def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *, laps: int, action_repeat: int,
-                max_decisions: int, box=None):
-    """One race of car 0 on `track` under the greedy pixel policy. Returns a RaceReport for this track."""
-    stepper = ActionRepeat(env, action_repeat)
+def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, decisions: int, box=None):
+    """Car 0 races `laps` laps from the grid under `act(state, obs, carry, box) -> (action, carry)`, a decision
+    every `repeat` physics steps. Returns (final state, lap times (laps,), path (decisions, 3): x, y, speed at each
+    decision, NaN once the race is over)."""
+    stepper = ActionRepeat(env, repeat)
     params = params.replace(race=params.race.replace(num_laps=laps))
     _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
     obs = env.observe(state, params)
-    act, carry = driver_policy(actor, actor_params)
 
     def decide(c, _):
         state, obs, carry, done, lap_times = c
         env_action, carry = act(state, obs, carry, 0.0 if box is None else box)
         obs2, state2, _, done2, _ = stepper.step(jax.random.PRNGKey(0), state, env_action, params)
+        point = jnp.stack([state.car.x[0], state.car.y[0], state.car.speed[0]])
+        point = jnp.where(done, jnp.nan, point)
         # a finished race stays finished: freeze the state once done
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, state2)
         obs = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), obs, obs2)
         k = state.race.laps_done[0]
         new_lap = (k > 0) & (lap_times[jnp.maximum(k - 1, 0)] == 0.0)
         lap_times = jnp.where(new_lap & (jnp.arange(laps) == k - 1), state.race.last_lap_time[0], lap_times)
-        return (state, obs, carry, done | jnp.all(done2), lap_times), None
+        return (state, obs, carry, done | jnp.all(done2), lap_times), point
 
     init = (state, obs, carry, jnp.zeros((), bool), jnp.zeros((laps,)))
-    (state, _, _, _, lap_times), _ = jax.lax.scan(decide, init, None, max_decisions)
+    (state, _, _, _, lap_times), path = jax.lax.scan(decide, init, None, decisions)
+    return state, lap_times, path
+
+
+def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *, laps: int, action_repeat: int,
+                max_decisions: int, box=None, expert_env: RaceEnv | None = None):
+    """One race of car 0 on `track` under the greedy pixel policy, and one of the scripted expert on the same
+    track (in `expert_env`, an env without frames; default: `env`'s config without them). Returns a RaceReport
+    for this track."""
+    act, carry = driver_policy(actor, actor_params)
+    state, lap_times, path = drive(env, act, carry, params, track, laps=laps, repeat=action_repeat,
+                                   decisions=max_decisions, box=box)
+    if expert_env is None:
+        expert_env = RaceEnv(dataclasses.replace(env.config, frame_size=0, steer_grip=0.0))
+    # as in the race report: the expert decides every physics step, with the fixed steering ratio it was written
+    # for; its path is kept every action_repeat steps
+    expert_params = params.replace(car=params.car.replace(steer_grip=expert_env.config.steer_grip))
+    expert_act, expert_carry = calibrate.expert_policy(expert_params, expert.speed_profile(track, expert_params),
+                                                       env.config.resource_mode)
+    _, expert_laps, expert_path = drive(expert_env, expert_act, expert_carry, expert_params, track, laps=laps,
+                                        repeat=1, decisions=max_decisions * action_repeat)
     race = state.race
     # The limit is timed at the mean fuel and tyre levels of the laps it is compared with (summarise: the flying
     # laps 2..n, or the first lap when there is no flying lap). Levels are not recorded per lap here, so they are
@@ -89,9 +119,8 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
     used = jnp.clip(middle / jnp.maximum(race.progress[0], 1e-6), 0.0, 1.0)
     fuel = 1.0 - (1.0 - state.res.fuel[0]) * used
     tire = 1.0 - (1.0 - state.res.tire[0]) * used
-    # min_time_steps=0: the race reports the min-curvature and centreline limits only
-    limits = reference.limit_lap_times(track, params, fuel=fuel, tire=tire, resource_mode=env.config.resource_mode,
-                                       min_time_steps=0)
+    limits, offsets = reference.limit_lines(track, params, fuel=fuel, tire=tire,
+                                            resource_mode=env.config.resource_mode)
     return RaceReport(
         laps_done=race.laps_done[0],
         distance=race.progress[0],
@@ -101,6 +130,11 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
         finished=race.finished[0],
         limit_lap_time=limits["min_curvature"],
         centreline_limit_lap_time=limits["centreline"],
+        min_time_limit_lap_time=limits["min_time"],
+        expert_lap_times=expert_laps,
+        path=path,
+        expert_path=expert_path[::action_repeat, :2],
+        line=reference.line_xy(track, offsets["min_curvature"]),
     )
 
 
@@ -109,14 +143,21 @@ def summarise(report: RaceReport, laps: int) -> dict:
     import numpy as np
 
     r = jax.tree_util.tree_map(np.asarray, report)
-    done = r.lap_times > 0
-    flying = done.copy()
-    flying[:, 0] &= r.laps_done < 2  # the standing-start lap counts only where no flying lap exists
-    mean_lap = float(r.lap_times[flying].mean()) if flying.any() else None
-    per_track_ratio = [
-        float(t[f].mean() / lim) if f.any() else None for t, f, lim in zip(r.lap_times, flying, r.limit_lap_time)
-    ]
-    ratios = [x for x in per_track_ratio if x is not None]
+    flying, mean_lap = _flying(r.lap_times)
+    expert_flying, expert_mean = _flying(r.expert_lap_times)
+
+    def per_track(reference, flags=flying):
+        return [float(t[f].mean() / ref) if f.any() else None for t, f, ref in zip(r.lap_times, flags, reference)]
+
+    def mean(ratios):
+        ratios = [x for x in ratios if x is not None]
+        return float(np.mean(ratios)) if ratios else None
+
+    per_track_ratio = per_track(r.limit_lap_time)
+    # the expert's mean flying lap per track (where it has one), the driver's against it on the same track
+    expert_per_track = [float(t[f].mean()) if f.any() else None for t, f in zip(r.expert_lap_times, expert_flying)]
+    vs_expert = [None if e is None or d is None else float(d * lim / e)
+                 for d, e, lim in zip(per_track_ratio, expert_per_track, r.limit_lap_time)]
     return {
         "tracks": int(r.laps_done.shape[0]),
         "laps_per_race": laps,
@@ -127,23 +168,46 @@ def summarise(report: RaceReport, laps: int) -> dict:
         "limit_lap_time_s": float(r.limit_lap_time.mean()),
         "centreline_limit_lap_time_s": float(r.centreline_limit_lap_time.mean()),
         # mean over tracks of (the track's mean flying lap / its limit); null if no lap was completed
-        "lap_time_ratio": float(np.mean(ratios)) if ratios else None,
+        "lap_time_ratio": mean(per_track_ratio),
+        "min_time_limit_s": float(r.min_time_limit_lap_time.mean()),
+        "lap_time_ratio_min_time": mean(per_track(r.min_time_limit_lap_time)),
+        "expert_lap_time_s": expert_mean,
+        "expert_completion_rate": float((r.expert_lap_times > 0).sum() / r.expert_lap_times.size),
+        # mean over tracks of (the driver's mean flying lap / the expert's): < 1 = faster than the expert
+        "lap_time_ratio_expert": mean(vs_expert),
         "per_track": {
             "laps_done": r.laps_done.tolist(),
             "lap_times_s": r.lap_times.round(3).tolist(),
             "limit_lap_time_s": r.limit_lap_time.round(3).tolist(),
             "lap_time_ratio": per_track_ratio,
+            "min_time_limit_s": r.min_time_limit_lap_time.round(3).tolist(),
+            "expert_lap_times_s": r.expert_lap_times.round(3).tolist(),
+            "lap_time_ratio_expert": vs_expert,
         },
     }
 
 
+def _flying(lap_times):
+    """(which laps count (R, laps), their mean or None): the flying laps 2..n; the standing-start lap only where
+    a race has no flying lap."""
+    flying = lap_times > 0
+    flying[:, 0] &= flying[:, 1:].sum(axis=1) == 0 if lap_times.shape[1] > 1 else True
+    return flying, (float(lap_times[flying].mean()) if flying.any() else None)
+
+
 def race_export(stem, seeds: list[int], laps: int = 3) -> dict:
     """A driver export raced alone on held-out tracks of the kind it trained on; the summary of `summarise`."""
+    return race_export_report(stem, seeds, laps)[0]
+
+
+def race_export_report(stem, seeds: list[int], laps: int = 3):
+    """(summary, RaceReport on the host with a leading track axis, the TrackConfig raced): race_export with the
+    paths (for the track map)."""
     actor, params, meta = load_driver(Path(stem))
     env_meta = meta["env"]
     track_cfg = saved_track_config(meta)
     env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, frame_size=env_meta["frame_size"],
-                            view_metres=env_meta["view_metres"]))
+                            view_metres=env_meta["view_metres"], steer_grip=saved_steer_grip(meta)))
     env_params = env.default_params()
     repeat = env_meta["action_repeat"]
     # generous: 3x the limit-pace decisions for the race, so a slow but clean driver is not cut off
@@ -156,6 +220,7 @@ def race_export(stem, seeds: list[int], laps: int = 3) -> dict:
 
     # params as an argument, not a closure: no 6 MB constants in the program, and one compiled program (and
     # persistent-cache entry) serves every driver of the same architecture
-    report = jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds))
-    return summarise(report, laps) | {"seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else seeds,
-                                      "driver": str(stem) + ".npz"}
+    report = jax.device_get(jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds)))
+    summary = summarise(report, laps) | {"seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else seeds,
+                                         "driver": str(stem) + ".npz"}
+    return summary, report, track_cfg

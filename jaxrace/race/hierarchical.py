@@ -92,7 +92,9 @@ def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *,
                                   table_length_m=tables.lap_length_m)
     if versus is not None:  # the other pair's hierarchical race, same tracks, same program shape
         other = load_pair(*versus)
-        if saved_track_config(other.meta) != track_cfg or other.meta["env"] != meta["env"]:
+        # the same tracks and frames (each pair races with its own steering ratio, which its export records)
+        shape = lambda env: {k: v for k, v in env.items() if k != "steer_grip"}
+        if saved_track_config(other.meta) != track_cfg or shape(other.meta["env"]) != shape(meta["env"]):
             raise ConfigError(f"the versus pair's driver {versus[0]} was trained on another kind of track or frame "
                               f"than {driver}")
         entry = race_eval.Entry(race_eval.Kind.VERSUS, VERSUS, "learned", PitStrategy.learned(laps),

@@ -30,6 +30,10 @@ class CarParams:
     grass_grip: float = 0.55  # grip multiplier on grass
     grass_rolling: float = 0.12  # extra rolling resistance on grass
     top_speed: float = 90.0  # m/s, numerical safety cap
+    # Speed-sensitive steering: 0 = a fixed ratio (full lock = max_steer at any speed). > 0: full lock at speed
+    # v is the wheel angle whose steady arc asks steer_grip x the road grip (never more than max_steer), so the
+    # command keeps its resolution at speed, where a fixed ratio spends the whole grip within ~7 % of the range.
+    steer_grip: float = 0.0
 
 
 @struct.dataclass
@@ -52,6 +56,12 @@ class Telemetry:
     accel_lat: jax.Array  # (C,) m/s^2 applied by the tyres
 
 
+def wheel_angle_limit(speed, params: CarParams):
+    """Wheel angle (rad) at full lock for a car at `speed` (see CarParams.steer_grip)."""
+    at_grip = jnp.arctan(params.steer_grip * params.mu * GRAVITY * params.wheelbase / jnp.maximum(speed, 1e-3) ** 2)
+    return jnp.where(params.steer_grip > 0, jnp.minimum(params.max_steer, at_grip), params.max_steer)
+
+
 def init_car(x, y, yaw) -> CarState:
     zeros = jnp.zeros_like(x)
     return CarState(x=x, y=y, yaw=yaw, speed=zeros, steer=zeros, slide=zeros)
@@ -72,7 +82,7 @@ def step_car(
 ):
     """One explicit step. `grip` is the effective mu (tyre wear, surface); all inputs are (C,)."""
     v = car.speed
-    delta = steer * params.max_steer
+    delta = steer * wheel_angle_limit(v, params)
     tan_delta = jnp.tan(delta)
     beta = jnp.arctan(0.5 * tan_delta)  # slip angle at the centre of mass, rear axle at half wheelbase
     yaw_rate_wanted = v * jnp.cos(beta) * tan_delta / params.wheelbase

@@ -50,6 +50,10 @@ class EnvConfig:
     view_metres: float = 48.0  # width of the view (zoom)
     hud: bool = True  # HUD strip: fuel, tire, speed, steering, box requested, driving backwards
     texture_size: int = 1024  # texels per side of each track's pre-rasterised map
+    # The car's steering ratio (CarParams.steer_grip, set by default_params): 0 = fixed (full lock = max_steer
+    # at any speed); > 0 = speed-sensitive, full lock asks this multiple of the road grip. A driver export records
+    # the value it trained with, and every face races it with the same.
+    steer_grip: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.num_cars, int) or self.num_cars < 1:
@@ -63,6 +67,8 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.frame_size must be an integer >= 0 (0 = no frames), got {self.frame_size!r}")
         if self.frame_size:
             _ = self.render_config  # validates the rendering fields
+        if not self.steer_grip >= 0:
+            raise ValueError(f"EnvConfig.steer_grip must be >= 0 (0 = fixed steering ratio), got {self.steer_grip}")
 
     @property
     def render_config(self) -> render.RenderConfig:
@@ -107,7 +113,7 @@ _POSITIVE = {
     "race": ("dt", "pit_speed"),
 }
 _NON_NEGATIVE = {
-    "car": ("drag", "rolling", "grass_grip", "grass_rolling"),
+    "car": ("drag", "rolling", "grass_grip", "grass_rolling", "steer_grip"),
     "resources": (
         "fuel_mass", "fuel_per_mj", "idle_burn", "wear_per_mj", "slide_wear", "grip_fade", "cliff_drop",
         "paper_fuel_rate_lo", "paper_fuel_rate_hi", "paper_tire_rate_lo", "paper_tire_rate_hi",
@@ -177,7 +183,8 @@ class RaceEnv:
 
     # -- parameters ------------------------------------------------------------------------------------
     def default_params(self, **race_overrides) -> EnvParams:
-        params = EnvParams(race=dataclasses.replace(RaceParams(), **race_overrides))
+        params = EnvParams(race=dataclasses.replace(RaceParams(), **race_overrides),
+                           car=CarParams(steer_grip=self.config.steer_grip))
         return validate_params(params)
 
     def with_track_pool(self, params: EnvParams, key, size: int) -> EnvParams:

@@ -15,7 +15,7 @@ from flax import struct
 
 from jaxrace.sim import reference, resources
 from jaxrace.sim import track as tracks
-from jaxrace.sim.car import GRAVITY
+from jaxrace.sim.car import GRAVITY, wheel_angle_limit
 
 
 @struct.dataclass
@@ -34,16 +34,21 @@ def line_geometry(track: tracks.Track, offsets):
     return ds, jnp.abs(kappa)
 
 
-def racing_line(track: tracks.Track, params, offsets, mu_scale: float = 1.0, margin: float = 0.92) -> Line:
+def racing_line(track: tracks.Track, params, offsets, mu_scale: float = 1.0, margin: float = 0.92,
+                brake_scale: float = 1.0) -> Line:
     """The expert's Line on given offsets (e.g. a minimum-curvature line): its own speed profile on that
     line's geometry."""
     ds, kappa = line_geometry(track, offsets)
-    return Line(offsets=offsets, speed=speed_profile(track, params, mu_scale, margin, ds=ds, kappa=kappa))
+    return Line(offsets=offsets, speed=speed_profile(track, params, mu_scale, margin, ds=ds, kappa=kappa,
+                                                     brake_scale=brake_scale))
 
 
-def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: float = 0.92, ds=None, kappa=None):
+def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: float = 0.92, ds=None, kappa=None,
+                  brake_scale: float = 1.0):
     """Speed (m/s) the expert aims for at each centreline point, with fresh tires and a full tank. ds, kappa:
-    another line's step lengths (N,) and |curvature| (N,) through the same points (default: the centreline's)."""
+    another line's step lengths (N,) and |curvature| (N,) through the same points (default: the centreline's).
+    brake_scale: the share of the braking the car can do that the profile plans with (< 1 brakes earlier and
+    gentler, leaving a late braker room to catch up)."""
     car, res = params.car, params.resources
     n = track.num_points
     ds = jnp.full((n,), track.length / n) if ds is None else ds
@@ -63,7 +68,7 @@ def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: fl
         return v_next, v_next
 
     def backward(v_next, i):
-        dec = jnp.minimum(car.max_brake_force / mass, room(v_next, i)) + car.drag * v_next**2 / mass
+        dec = brake_scale * jnp.minimum(car.max_brake_force / mass, room(v_next, i)) + car.drag * v_next**2 / mass
         v_here = jnp.minimum(jnp.sqrt(v_next**2 + 2 * dec * ds[i]), v_fb[i])
         return v_here, v_here
 
@@ -100,7 +105,7 @@ def expert_action(state, params, profile, box=None, pace: float = 1.0, resource_
     alpha = jnp.arctan2(dy, dx) - car.yaw
     alpha = (alpha + jnp.pi) % (2 * jnp.pi) - jnp.pi
     delta = jnp.arctan2(2.0 * params.car.wheelbase * jnp.sin(alpha), look)
-    steer = jnp.clip(delta / params.car.max_steer, -1.0, 1.0)
+    steer = jnp.clip(delta / wheel_angle_limit(v, params.car), -1.0, 1.0)
 
     grip, _, _ = resources.car_effects(state.res, resource_mode, params.car.mass, params.resources)
     n = track.num_points

@@ -5,6 +5,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxrace.sim import resources
+from jaxrace.sim import track as tracks
+from jaxrace.sim.car import GRAVITY
+
 
 def tree_select(pred, on_true, on_false):
     """Elementwise select between two pytrees by a scalar predicate (both sides are always computed:
@@ -107,6 +111,59 @@ class RandomLevels:
         fuel = jax.random.uniform(k_fuel, shape, minval=self.fuel[0], maxval=self.fuel[1])
         tire = jax.random.uniform(k_tire, shape, minval=self.tire[0], maxval=self.tire[1])
         state = state.replace(res=state.res.replace(fuel=fuel, tire=tire))
+        return self.env.observe(state, params), state
+
+    def step(self, key, state, action, params):
+        return self.env.step(key, state, action, params)
+
+
+class RandomStart:
+    """With probability `share`, an episode starts anywhere on the lap instead of on the grid: car 0 at a
+    uniformly drawn arc length, `lateral` m or less off the centreline, pointing along the road, at a speed that
+    takes the next `sight` m of corners within `grip_share` of the grip (worn tyres included), times U(speed).
+
+    From the grid, every corner but the first lies behind a lap of clean driving: a driver that crashes early
+    meets turn 1 from a standstill again and again, and the corners at full speed rarely. The car starts as far
+    behind the line as it is from it (negative progress, as on the grid), so the first crossing starts lap 1.
+    Wrap it outside RandomLevels so the start speed sees the drawn tyre.
+    """
+
+    def __init__(self, env, share: float = 0.5, speed=(0.6, 1.0), lateral: float = 2.0, sight: float = 80.0,
+                 grip_share: float = 0.8):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"RandomStart.share must be in [0, 1], got {share}")
+        if not 0.0 <= speed[0] <= speed[1] <= 1.0:
+            raise ValueError(f"RandomStart.speed range must satisfy 0 <= lo <= hi <= 1, got {tuple(speed)}")
+        self.env, self.share, self.speed = env, share, tuple(speed)
+        self.lateral, self.sight, self.grip_share = lateral, sight, grip_share
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, key, params):
+        k_env, k_use, k_s, k_lat, k_v = jax.random.split(key, 5)
+        _, state = self.env.reset(k_env, params)
+        track, car, race = state.track, state.car, state.race
+        s0 = jax.random.uniform(k_s) * track.length
+        xy, heading, _ = tracks.point_at(track, s0)
+        xy = xy + jax.random.uniform(k_lat, minval=-self.lateral, maxval=self.lateral) * jnp.stack(
+            [-jnp.sin(heading), jnp.cos(heading)])
+        _, _, ahead = tracks.point_at(track, s0 + jnp.linspace(0.0, self.sight, 17))
+        grip, _, _ = resources.car_effects(state.res, self.env.config.resource_mode, params.car.mass,
+                                           params.resources)
+        room = self.grip_share * params.car.mu * grip[0] * track.friction[ahead] * GRAVITY
+        v_safe = jnp.min(jnp.sqrt(room / jnp.maximum(jnp.abs(track.curvature[ahead]), 1e-4)))
+        speed = jnp.minimum(v_safe, params.car.top_speed) * jax.random.uniform(k_v, minval=self.speed[0],
+                                                                                  maxval=self.speed[1])
+        s, lateral, index, seg_heading = tracks.project(track, xy)
+        moved = state.replace(
+            car=car.replace(x=car.x.at[0].set(xy[0]), y=car.y.at[0].set(xy[1]), yaw=car.yaw.at[0].set(heading),
+                            speed=car.speed.at[0].set(speed)),
+            race=race.replace(progress=race.progress.at[0].set(s0 - track.length), s=race.s.at[0].set(s),
+                              lateral=race.lateral.at[0].set(lateral), index=race.index.at[0].set(index),
+                              heading_error=race.heading_error.at[0].set(
+                                  (heading - seg_heading + jnp.pi) % (2 * jnp.pi) - jnp.pi)))
+        state = tree_select(jax.random.uniform(k_use) < self.share, moved, state)
         return self.env.observe(state, params), state
 
     def step(self, key, state, action, params):

@@ -10,8 +10,12 @@ from jaxrace.race.report import Kind, RaceReport
 from jaxrace.sim import render
 
 
-def write_track_map(path, track, texture: render.TrackTexture, texel: float, title: str = "") -> None:
-    """Top-down PNG of the whole track: the rendered map, the pit section and box, the line and direction."""
+def write_track_map(path, track, texture: render.TrackTexture, texel: float, title: str = "", driven=None,
+                    lines=()) -> None:
+    """Top-down PNG of the whole track: the rendered map, the pit section and box, the line and direction.
+
+    driven: (xy (T, 2), speed (T,)) a path drawn coloured by speed (NaN rows are skipped); lines: (label, xy (K, 2),
+    matplotlib style) paths drawn over the map (e.g. a racing line, another driver's path)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -34,6 +38,20 @@ def write_track_map(path, track, texture: render.TrackTexture, texel: float, tit
     ax.plot(*xy[0], marker="o", ms=9, color="white", mec="black", ls="", label="start / finish")
     k = max(1, len(xy) // 40)  # direction of travel, a little after the line
     ax.annotate("", xy=xy[3 * k], xytext=xy[k], arrowprops=dict(arrowstyle="->", color="black", lw=2))
+    if driven is not None:
+        from matplotlib.collections import LineCollection
+
+        pts, speed = np.asarray(driven[0]), np.asarray(driven[1])
+        keep = np.isfinite(pts).all(axis=1)
+        pts, speed = pts[keep], speed[keep]
+        segments = np.stack([pts[:-1], pts[1:]], axis=1)
+        paths = LineCollection(segments, cmap="plasma", linewidths=2.0, label="driven (colour = speed)")
+        paths.set_array(0.5 * (speed[:-1] + speed[1:]))
+        ax.add_collection(paths)
+        fig.colorbar(paths, ax=ax, shrink=0.6, label="speed (m/s)")
+    for label, line, style in lines:
+        line = np.asarray(line)
+        ax.plot(line[:, 0], line[:, 1], label=label, **style)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel("x (m)")

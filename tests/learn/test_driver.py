@@ -88,13 +88,23 @@ def test_export_load_gives_identical_actions(tiny_run):
     assert float(jnp.abs(mean).max()) > 0  # a real network output, not all zeros
 
 
-def test_race_reports_the_fields(tiny_run, capsys):
+def test_race_reports_the_fields(tiny_run, tmp_path, capsys):
+    out = tmp_path / "race"
     assert cli.main(["race", "--driver", str(tiny_run / "driver.npz"), "--seeds", "1000-1001", "--laps", "1",
-                     "--json"]) == 0
+                     "--out", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert {"completion_rate", "mean_lap_time_s", "limit_lap_time_s", "lap_time_ratio"} <= set(report)
+    assert {"completion_rate", "mean_lap_time_s", "limit_lap_time_s", "lap_time_ratio", "expert_lap_time_s",
+            "centreline_limit_lap_time_s", "min_time_limit_s", "lap_time_ratio_min_time"} <= set(report)
     assert 0.0 <= report["completion_rate"] <= 1.0 and report["tracks"] == 2
     assert report["limit_lap_time_s"] > 10.0
+    per_track = report["per_track"]
+    for min_time, min_curvature in zip(per_track["min_time_limit_s"], per_track["limit_lap_time_s"]):
+        assert min_time <= min_curvature  # the lap-time search starts from the min-curvature line
+    assert report["limit_lap_time_s"] < report["centreline_limit_lap_time_s"]
+    assert report["expert_completion_rate"] == 1.0 and report["expert_lap_time_s"] > report["limit_lap_time_s"]
+    assert json.loads((out / "race.json").read_text())["per_track"] == per_track
+    assert (out / "track_map.png").stat().st_size > 10_000
+    assert cli.main(["race", "--driver", str(tiny_run / "driver.npz"), "--seed", "1000", "--out", str(out)]) == 2
 
 
 def test_race_rejects_bad_input(tmp_path, capsys):
@@ -111,12 +121,18 @@ def test_summary_counts_laps_and_flying_lap_means():
         laps_done=jnp.array([3, 1]), distance=jnp.array([2400.0, 900.0]),
         lap_times=jnp.array([[40.0, 30.0, 32.0], [41.0, 0.0, 0.0]]),
         race_time=jnp.array([102.0, 60.0]), crashed=jnp.array([False, True]), finished=jnp.array([True, False]),
-        limit_lap_time=jnp.array([25.0, 20.0]), centreline_limit_lap_time=jnp.array([27.0, 22.0]))
+        limit_lap_time=jnp.array([25.0, 20.0]), centreline_limit_lap_time=jnp.array([27.0, 22.0]),
+        min_time_limit_lap_time=jnp.array([24.0, 19.0]), expert_lap_times=jnp.array([[38.0, 31.0, 31.0],
+                                                                                      [40.0, 33.0, 0.0]]),
+        path=jnp.zeros((2, 4, 3)), expert_path=jnp.zeros((2, 4, 2)), line=jnp.zeros((2, 8, 2)))
     s = evaluate.summarise(report, 3)
     assert s["completion_rate"] == pytest.approx(4 / 6)
     assert s["mean_lap_time_s"] == pytest.approx((30 + 32 + 41) / 3)  # flying laps, or the only lap
     assert s["lap_time_ratio"] == pytest.approx((31 / 25 + 41 / 20) / 2)
+    assert s["lap_time_ratio_min_time"] == pytest.approx((31 / 24 + 41 / 19) / 2)
     assert s["crashes"] == 1 and s["races_finished"] == 1
+    assert s["expert_lap_time_s"] == pytest.approx((31 + 31 + 33) / 3) and s["expert_completion_rate"] == 5 / 6
+    assert s["lap_time_ratio_expert"] == pytest.approx((31 / 31 + 41 / 33) / 2)
 
 
 def test_teacher_on_a_racing_line_labels_a_pool():

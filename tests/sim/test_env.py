@@ -218,6 +218,35 @@ def test_worn_tires_lower_the_cornering_limit():
     assert worn_turn < 0.8 * fresh_turn
 
 
+def test_speed_sensitive_steering_keeps_full_lock_at_a_multiple_of_the_grip():
+    from jaxrace.sim.car import GRAVITY, CarParams, wheel_angle_limit
+
+    fixed, sensitive = CarParams(), CarParams(steer_grip=1.5)
+    speeds = jnp.array([2.0, 8.0, 20.0, 35.0, 50.0])
+    np.testing.assert_allclose(wheel_angle_limit(speeds, fixed), fixed.max_steer)  # 0: today's fixed ratio
+    angle = wheel_angle_limit(speeds, sensitive)
+    assert np.all(np.diff(np.asarray(angle)) <= 0)
+    np.testing.assert_allclose(angle[:2], sensitive.max_steer)  # full lock at low speed, as before
+    fast = speeds[2:]
+    lateral = fast**2 * jnp.tan(angle[2:]) / sensitive.wheelbase  # steady-arc demand at full lock
+    np.testing.assert_allclose(lateral, 1.5 * sensitive.mu * GRAVITY, rtol=1e-5)
+
+
+def test_speed_sensitive_steering_turns_a_fast_car_within_its_grip():
+    # Half lock at 30 m/s: a fixed ratio asks ~5x the grip (the car understeers, no braking left); the
+    # speed-sensitive ratio asks 0.75x, so the car turns and still brakes.
+    def half_lock(steer_grip, brake):
+        env = RaceEnv(EnvConfig(steer_grip=steer_grip))
+        params = env.default_params()
+        state = reset(env, params)
+        state = state.replace(car=state.car.replace(speed=jnp.full(1, 30.0)))
+        final, (info, _, _) = drive_constant(env, params, state, jnp.array([[0.5, 0.0, brake, 0.0]]), 10)
+        return float(final.car.slide[0]), float(np.asarray(info["speed"])[-1, 0])
+
+    assert half_lock(0.0, 0.0)[0] > 1.0 and half_lock(1.5, 0.0)[0] == 0.0  # coasting: within the grip
+    assert half_lock(1.5, 1.0)[1] < half_lock(0.0, 1.0)[1] - 1.0  # braking in the turn: the brakes work
+
+
 def test_more_fuel_lowers_acceleration():
     # Above the traction limit the engine's power is what accelerates the car, so mass matters.
     def speed_gain(fuel):
@@ -317,6 +346,7 @@ def test_wrong_action_shape_raises_clearly():
         ("race", "num_laps", 0),
         ("race", "dt", 0.0),
         ("car", "mu", -0.5),
+        ("car", "steer_grip", -1.0),
         ("resources", "fuel_per_mj", -0.1),
         ("resources", "paper_fuel_rate_lo", 0.5),  # above hi
     ],
@@ -333,6 +363,8 @@ def test_invalid_config_raises():
         EnvConfig(num_cars=0)
     with pytest.raises(ValueError, match="resource_mode"):
         EnvConfig(resource_mode="magic")
+    with pytest.raises(ValueError, match="steer_grip"):
+        EnvConfig(steer_grip=-1.0)
     with pytest.raises(ValueError, match="num_laps"):
         ENV.default_params(num_laps=0)
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from jaxrace.sim import expert
 from jaxrace.sim.env import EnvConfig, RaceEnv
-from jaxrace.sim.wrappers import ActionRepeat, AutoReset
+from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomStart
 
 ENV = RaceEnv(EnvConfig())
 KEY = jax.random.PRNGKey(0)
@@ -59,3 +59,32 @@ def test_auto_reset_starts_a_new_episode_and_reports_the_final_observation():
     assert bool(done) and int(state.step) == 0  # already the next episode
     assert float(info["final_obs"].features[0, 0]) > 0  # the finished episode's last speed feature
     assert float(obs.features[0, 0]) == 0.0  # the new episode starts at rest
+
+
+def test_random_start_puts_the_car_anywhere_on_the_lap_at_a_speed_it_can_drive():
+    env = RaceEnv(EnvConfig(num_cars=1))
+    params = env.with_track_pool(env.default_params(num_laps=1), KEY, 2)
+    starts = RandomStart(env, share=1.0)
+    keys = jax.random.split(KEY, 16)
+    _, state = jax.jit(jax.vmap(starts.reset, (0, None)))(keys, params)
+    s, progress, speed = (np.asarray(x[:, 0]) for x in (state.race.s, state.race.progress, state.car.speed))
+    length = np.asarray(state.track.length)
+    assert np.ptp(s) > 0.3 * length.mean() and np.all(speed > 0)  # spread over the lap, already moving
+    np.testing.assert_allclose(progress, s - length, atol=0.5)  # as far behind the line as it is from it
+    assert np.all(np.abs(np.asarray(state.race.lateral[:, 0])) <= 2.0 + 1e-3)
+
+    def drive(state):  # the expert from there: the first crossing starts lap 1, and it finishes its lap
+        profile = expert.speed_profile(state.track, params)
+
+        def body(state, _):
+            _, state, _, _, info = env.step(KEY, state, expert.expert_action(state, params, profile), params)
+            return state, info["crashed"][0]
+
+        return jax.lax.scan(body, state, None, 4000)
+
+    final, crashed = jax.jit(jax.vmap(drive))(state)
+    assert not np.asarray(crashed).any() and np.all(np.asarray(final.race.finished[:, 0]))
+    # share 0: every car on the grid, standing
+    grid = jax.vmap(RandomStart(env, share=0.0).reset, (0, None))(keys, params)[1]
+    np.testing.assert_array_equal(np.asarray(grid.race.progress), 0.0)
+    np.testing.assert_array_equal(np.asarray(grid.car.speed), 0.0)
