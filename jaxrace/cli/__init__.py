@@ -240,9 +240,12 @@ def _enable_compile_cache() -> None:
 
 def _request_host_devices(count: int) -> None:
     """Split the CPU into `count` XLA host devices (each runs on its own core) before jax starts.
-    Has no effect once jax has initialised its backends (e.g. under pytest): the run then uses what exists."""
+    Once jax is imported (e.g. `main` called under pytest) the process keeps what exists, and the environment is
+    left alone: a flag set here would otherwise leak into every subprocess started later."""
     import os
 
+    if "jax" in sys.modules:
+        return
     flags = os.environ.get("XLA_FLAGS", "")
     if count > 1 and "xla_force_host_platform_device_count" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()

@@ -79,9 +79,10 @@ def test_env_batch_over_two_devices_and_two_processes_matches_one(tiny_run, tmp_
     assert json.loads((out / "train.json").read_text())["devices"] == 2
     hosts = tmp_path / "hosts"
     port = _free_port()
+    one_device = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one device per process
     procs = [subprocess.Popen(base + ["--out", str(hosts), "--coordinator", f"127.0.0.1:{port}", "--num-processes",
                                       "2", "--process-id", str(k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for k in (1, 0)]
+                              text=True, env=one_device) for k in (1, 0)]
     outputs = [p.communicate(timeout=600) for p in procs]
     for p, (_, err) in zip(procs, outputs):
         assert p.returncode == 0, err[-2000:]

@@ -36,8 +36,9 @@ def _two_processes(out):
     base = [sys.executable, "-m", "jaxrace", "sweep", "--layer", "pit", "--seeds", "4", "--updates", "4",
             "--devices", "1", "--out", str(out), "--json", "--coordinator", f"127.0.0.1:{port}",
             "--num-processes", "2"]
+    one_device = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one device per process
     procs = [subprocess.Popen(base + ["--process-id", str(k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for k in (1, 0)]
+                              text=True, env=one_device) for k in (1, 0)]
     outputs = [p.communicate(timeout=600) for p in procs]
     for p, (_, err) in zip(procs, outputs):
         assert p.returncode == 0, err[-2000:]
