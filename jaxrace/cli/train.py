@@ -97,18 +97,19 @@ def _run_layer(args) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------ driver
+# DriverConfig field <- the flag (argparse dest) that overrides the preset's value when given
+DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_updates", "num_envs": "envs",
+                "box_request_rate": "box_rate", "teacher_line": "teacher_line", "teacher_line_margin": "teacher_margin",
+                "teacher_brake_scale": "teacher_brake", "steer_grip": "steer_grip", "view_metres": "view_metres",
+                "random_start": "random_start"}
+
+
 def _driver_config(args):
     from jaxrace.learn.presets import driver_preset
 
     config = driver_preset(args.preset)
-    overrides = {k: v for k, v in (("num_updates", args.updates), ("imitation_updates", args.imitation_updates),
-                                   ("num_envs", args.envs), ("box_request_rate", args.box_rate),
-                                   ("teacher_line", getattr(args, "teacher_line", None)),
-                                   ("teacher_line_margin", getattr(args, "teacher_margin", None)),
-                                   ("teacher_brake_scale", getattr(args, "teacher_brake", None)),
-                                   ("steer_grip", getattr(args, "steer_grip", None)),
-                                   ("view_metres", getattr(args, "view_metres", None)),
-                                   ("random_start", getattr(args, "random_start", None))) if v is not None}
+    given = {field: getattr(args, flag, None) for field, flag in DRIVER_FLAGS.items()}
+    overrides = {field: value for field, value in given.items() if value is not None}
     try:
         return dataclasses.replace(config, **overrides)
     except ValueError as err:

@@ -120,6 +120,8 @@ class DriverConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ConfigError(f"DriverConfig.{name} must be an integer >= 0, got {v!r}")
+        if not self.view_metres > 0.0:
+            raise ConfigError(f"DriverConfig.view_metres must be > 0, got {self.view_metres}")
         if not self.steer_grip >= 0.0:
             raise ConfigError(f"DriverConfig.steer_grip must be >= 0 (0 = a fixed steering ratio), got "
                               f"{self.steer_grip}")

@@ -146,18 +146,19 @@ def summarise(report: RaceReport, laps: int) -> dict:
     flying, mean_lap = _flying(r.lap_times)
     expert_flying, expert_mean = _flying(r.expert_lap_times)
 
-    def per_track(reference, flags=flying):
-        return [float(t[f].mean() / ref) if f.any() else None for t, f, ref in zip(r.lap_times, flags, reference)]
+    # each track's mean over the laps that count (None where none was completed)
+    driver_means = [t[f].mean() if f.any() else None for t, f in zip(r.lap_times, flying)]
+    expert_means = [t[f].mean() if f.any() else None for t, f in zip(r.expert_lap_times, expert_flying)]
+
+    def per_track(references):
+        return [None if d is None or ref is None else float(d / ref) for d, ref in zip(driver_means, references)]
 
     def mean(ratios):
         ratios = [x for x in ratios if x is not None]
         return float(np.mean(ratios)) if ratios else None
 
     per_track_ratio = per_track(r.limit_lap_time)
-    # the expert's mean flying lap per track (where it has one), the driver's against it on the same track
-    expert_per_track = [float(t[f].mean()) if f.any() else None for t, f in zip(r.expert_lap_times, expert_flying)]
-    vs_expert = [None if e is None or d is None else float(d * lim / e)
-                 for d, e, lim in zip(per_track_ratio, expert_per_track, r.limit_lap_time)]
+    vs_expert = per_track(expert_means)  # the driver against the expert on the same track
     return {
         "tracks": int(r.laps_done.shape[0]),
         "laps_per_race": laps,
