@@ -70,7 +70,8 @@ def _add_train(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace existing exports in --out")
     p.add_argument("--preset", default=None,
                    help="driver: default | racing | small | tiny (default: default; racing: taught on the "
-                   "min-curvature line); pit: fast | paper (default: fast)")
+                   "min-curvature line); pit: fast | paper | stints (default: fast; stints: the race with compounds, "
+                   "fuel load and safety cars, sim.stints)")
     p.add_argument("--updates", type=non_negative_int, default=None,
                    help="override the preset's PPO updates (driver: 0 = imitation only)")
     p.add_argument("--tensorboard", default=None, metavar="DIR",
@@ -100,12 +101,22 @@ def _add_train(sub) -> None:
     drv.add_argument("--teacher-brake", type=float, default=None,
                      help="share of the car's braking the teacher's speed profile plans with (default: the preset's, "
                      "1; racing: 0.7; < 1 brakes earlier)")
+    drv.add_argument("--teacher-pace", type=float, default=None,
+                     help="share of its planned speed the teacher labels with (default: the preset's, 0.95)")
+    drv.add_argument("--teacher-sight", type=float, default=None,
+                     help="metres ahead the teacher's speed plan counts on seeing: it drives no faster than it can "
+                     "slow within them to the lap's slowest corner (default: the preset's, none)")
     drv.add_argument("--view-metres", type=float, default=None,
                      help="width of the driver's camera view in metres (default: the preset's, 80; racing: 110; "
                      "the car sits 78 %% of the way down, so it sees ~0.68x this far ahead)")
     drv.add_argument("--random-start", type=float, default=None,
                      help="share of training episodes that start anywhere on the lap at speed, not on the grid "
                      "(default: the preset's, 0; racing: 0.3)")
+    drv.add_argument("--crash-cost", type=float, default=None,
+                     help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
+    drv.add_argument("--bc-floor", type=float, default=None,
+                     help="weight the PPO phase's behaviour-cloning term decays to (default: the preset's, 0.5; "
+                     "0 = pure RL by the end)")
     drv.add_argument("--steer-grip", type=float, default=None,
                      help="speed-sensitive steering: full lock asks this multiple of the road grip (default: the "
                      "preset's, 0 = a fixed ratio; racing: 1.5)")

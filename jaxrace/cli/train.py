@@ -11,7 +11,7 @@ from jaxrace.cli.args import UsageError, check_out_dir, export_stem, figures, pa
 from jaxrace.errors import ResumeError  # the library's message names the file; the face adds the flag
 
 LAYERS = ("driver", "pit", "all", "joint")
-PIT_PRESETS = ("fast", "paper")
+PIT_PRESETS = ("fast", "paper", "stints")  # stints: the stint race (sim.stints), not the lap table
 DRIVER_POSTFIX = {"phase": ("phase", "s"), "sps": ("decisions_per_s", ".0f"), "ret": ("episode_return", ".1f"),
                   "laps": ("laps", ".0f"), "lap_s": ("lap_time", ".1f"), "crash": ("crash_rate", ".2f")}
 JOINT_POSTFIX = {"sps": ("decisions_per_s", ".0f"), "lap_s": ("lap_time", ".1f"), "calls": ("pit_decisions_sum", ".0f"),
@@ -100,8 +100,9 @@ def _run_layer(args) -> dict:
 # DriverConfig field <- the flag (argparse dest) that overrides the preset's value when given
 DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_updates", "num_envs": "envs",
                 "box_request_rate": "box_rate", "teacher_line": "teacher_line", "teacher_line_margin": "teacher_margin",
-                "teacher_brake_scale": "teacher_brake", "steer_grip": "steer_grip", "view_metres": "view_metres",
-                "random_start": "random_start"}
+                "teacher_brake_scale": "teacher_brake", "teacher_sight": "teacher_sight", "teacher_pace": "teacher_pace",
+                "steer_grip": "steer_grip", "view_metres": "view_metres",
+                "random_start": "random_start", "crash_cost": "crash_cost", "bc_floor": "bc_floor"}
 
 
 def _driver_config(args):
@@ -242,6 +243,8 @@ def _train_pit(args) -> dict:
         raise UsageError(f"--out {out_dir} exists and is not a directory")
     if not args.force and (npz_path.exists() or json_path.exists()):
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
+    if args.preset == "stints":
+        return _train_stint_pit(args, out_dir)
     from jaxrace.learn.presets import pit_preset
     from jaxrace.pipeline.pit import train_pit
 
@@ -255,6 +258,33 @@ def _train_pit(args) -> dict:
                        figures=figures()).to_dict()
     if not args.json:
         _print_table(result)
+    return result
+
+
+def _train_stint_pit(args, out_dir: Path) -> dict:
+    from jaxrace.learn.presets import stint_pit_preset
+    from jaxrace.pipeline.pit_stints import train_stint_pit
+
+    config = stint_pit_preset()
+    if args.updates is not None:
+        if args.updates < 1:
+            raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
+        config = dataclasses.replace(config, num_updates=args.updates)
+    result = train_stint_pit(out_dir, config, seeds=args.seeds, seed=args.seed, force=args.force,
+                             callbacks=callbacks_for(args, "pit", out_dir))
+    if not args.json:
+        t = result["t_total"]
+        print(f"pit strategist on the stint race ({result['race_laps']} laps: compounds, fuel load, safety cars; "
+              f"{result['seeds']} seeds, {result['races']} sampled races)")
+        for name in ("learned", "expectimax", "hindsight", "best_fixed_rule", "open_loop_plan",
+                     "open_loop_plan_sc_box", "worst_sensible_plan"):
+            print(f"  T_total {name:<22} {t[name]:9.2f} s  ({100 * (t[name] / t['expectimax'] - 1):+.2f} %)")
+        print(f"  learned: {100 * result['gap_to_expectimax']:.2f} % behind expectimax (worst seed "
+              f"{100 * result['worst_seed_gap_to_expectimax']:.2f} %), {100 * result['lead_over_best_fixed_rule']:.2f}"
+              f" % ahead of the best fixed rule, {100 * result['lead_over_open_loop_plan']:.2f} % of the best "
+              f"open-loop plan")
+        print(f"  train {result['train_s']:.1f} s + compile {result['compile_s']:.1f} s, "
+              f"{result['steps_per_s']:,.0f} env steps/s; saved {result['out']['params']}")
     return result
 
 

@@ -65,6 +65,10 @@ class DriverConfig:
     # the share of the car's braking the teacher's speed profile plans with: < 1 brakes earlier and gentler, so
     # a student that starts braking a little late can still make the corner
     teacher_brake_scale: float = 1.0
+    # metres of road the teacher's speed plan may count on seeing (None: all). The camera sees ~0.68x
+    # view_metres ahead; a plan that brakes for a corner beyond it asks the student for what it cannot see,
+    # so the teacher caps its speed at what it can shed within this distance (expert.speed_profile's sight)
+    teacher_sight: float | None = None
     post_imitation_log_std: float = -3.0  # PPO's starting exploration noise (pre-tanh std ~0.05)
     critic_warmup_updates: int = 5  # PPO updates that fit only the critic
     # During PPO, a behaviour-cloning term keeps the policy near the expert's labels (as DAPG does): weight
@@ -125,6 +129,13 @@ class DriverConfig:
         if not self.steer_grip >= 0.0:
             raise ConfigError(f"DriverConfig.steer_grip must be >= 0 (0 = a fixed steering ratio), got "
                               f"{self.steer_grip}")
+        for name in ("crash_cost", "bc_coef", "bc_floor"):
+            if not getattr(self, name) >= 0.0:
+                raise ConfigError(f"DriverConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.teacher_sight is not None and not self.teacher_sight > 0.0:
+            raise ConfigError(f"DriverConfig.teacher_sight must be > 0 m (or None: no cap), got {self.teacher_sight}")
+        if not 0.0 < self.teacher_pace <= 1.0:
+            raise ConfigError(f"DriverConfig.teacher_pace must be in (0, 1], got {self.teacher_pace}")
         if not 0.0 < self.teacher_brake_scale <= 1.0:
             raise ConfigError(f"DriverConfig.teacher_brake_scale must be in (0, 1], got {self.teacher_brake_scale}")
         if not self.teacher_line_margin >= 0.0:
@@ -181,18 +192,19 @@ class ExpertTeacher:
     on that line, labelling at `pace` of its target speed."""
 
     def __init__(self, pace: float = 1.0, pedal_band: float = 2.0, line: str = "centre", margin: float = 1.5,
-                 brake_scale: float = 1.0):
+                 brake_scale: float = 1.0, sight: float | None = None):
         if line not in TEACHER_LINES:
             raise ConfigError(f"teacher line must be one of {TEACHER_LINES}, got {line!r}")
         self.pace, self.pedal_band, self.line, self.margin = pace, pedal_band, line, margin
-        self.brake_scale = brake_scale
+        self.brake_scale, self.sight = brake_scale, sight
 
     def prepare(self, env_params):
         """What labelling needs once per track pool, by track id: the speed profile of every pool track, or its
         racing line (offsets and speeds, solved here). The solver's iterations run until every track of a batch
         has converged, so the pool is solved a few tracks at a time (one vmap over 256 took 12 minutes)."""
         if self.line == "centre":
-            profile = lambda track: expert.speed_profile(track, env_params, brake_scale=self.brake_scale)
+            profile = lambda track: expert.speed_profile(track, env_params, brake_scale=self.brake_scale,
+                                                          sight=self.sight)
             return jax.jit(jax.vmap(profile))(env_params.tracks)
 
         def line(track):
@@ -200,7 +212,7 @@ class ExpertTeacher:
                 offsets = reference.min_curvature_offsets(track, self.margin)
             else:
                 offsets = reference.limit_lines(track, env_params, margin=self.margin)[1]["min_time"]
-            return expert.racing_line(track, env_params, offsets, brake_scale=self.brake_scale)
+            return expert.racing_line(track, env_params, offsets, brake_scale=self.brake_scale, sight=self.sight)
 
         return jax.jit(lambda tracks: jax.lax.map(line, tracks, batch_size=LINE_BATCH))(env_params.tracks)
 
@@ -217,7 +229,8 @@ class DriverTrainer:
             env = RaceEnv(config.env_config())
             if teacher is None:
                 teacher = ExpertTeacher(config.teacher_pace, config.teacher_pedal_band, config.teacher_line,
-                                        config.teacher_line_margin, config.teacher_brake_scale)
+                                        config.teacher_line_margin, config.teacher_brake_scale,
+                                        config.teacher_sight)
         if teacher is None and (config.imitation_updates or config.bc_coef > 0):
             raise ConfigError("imitation_updates > 0 or bc_coef > 0 needs a teacher to label the env's states")
         self.env, self.teacher = env, teacher

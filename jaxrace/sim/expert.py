@@ -35,20 +35,23 @@ def line_geometry(track: tracks.Track, offsets):
 
 
 def racing_line(track: tracks.Track, params, offsets, mu_scale: float = 1.0, margin: float = 0.92,
-                brake_scale: float = 1.0) -> Line:
+                brake_scale: float = 1.0, sight: float | None = None) -> Line:
     """The expert's Line on given offsets (e.g. a minimum-curvature line): its own speed profile on that
     line's geometry."""
     ds, kappa = line_geometry(track, offsets)
     return Line(offsets=offsets, speed=speed_profile(track, params, mu_scale, margin, ds=ds, kappa=kappa,
-                                                     brake_scale=brake_scale))
+                                                     brake_scale=brake_scale, sight=sight))
 
 
 def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: float = 0.92, ds=None, kappa=None,
-                  brake_scale: float = 1.0):
+                  brake_scale: float = 1.0, sight: float | None = None):
     """Speed (m/s) the expert aims for at each centreline point, with fresh tires and a full tank. ds, kappa:
     another line's step lengths (N,) and |curvature| (N,) through the same points (default: the centreline's).
     brake_scale: the share of the braking the car can do that the profile plans with (< 1 brakes earlier and
-    gentler, leaving a late braker room to catch up)."""
+    gentler, leaving a late braker room to catch up).
+    sight: metres of road the driver sees ahead (None: all of it). A driver that cannot see the corner it must
+    brake for drives no faster than it can slow, within that distance, to the speed of the lap's slowest
+    corner: a speed cap sqrt(v_min^2 + 2 a sight) with a the planned straight-line braking."""
     car, res = params.car, params.resources
     n = track.num_points
     ds = jnp.full((n,), track.length / n) if ds is None else ds
@@ -78,7 +81,13 @@ def speed_profile(track: tracks.Track, params, mu_scale: float = 1.0, margin: fl
     v_fb = jnp.minimum(fwd, v_corner)
     _, bwd = jax.lax.scan(backward, v_fb[0], idx[::-1])
     bwd = bwd[::-1][:n]
-    return jnp.minimum(v_fb, bwd)
+    profile = jnp.minimum(v_fb, bwd)
+    if sight is None:
+        return profile
+    # Capping every point at one speed keeps the profile's braking feasible (a capped point ahead is never
+    # slower than any point behind it); straight-line braking on the least grip of the lap, drag left out.
+    dec = brake_scale * jnp.minimum(car.max_brake_force / mass, jnp.min(grip))
+    return jnp.minimum(profile, jnp.sqrt(jnp.min(profile) ** 2 + 2.0 * dec * sight))
 
 
 def expert_action(state, params, profile, box=None, pace: float = 1.0, resource_mode: str = "physical",

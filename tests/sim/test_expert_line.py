@@ -43,3 +43,25 @@ def test_placing_on_a_line_puts_the_car_on_it_pointing_along_it():
     state, profile = calibrate.place_before_line(ENV, track, PARAMS, line=line)
     assert profile is line and float(state.car.speed[0]) == pytest.approx(10.0)
     assert float(state.race.lateral[0]) == pytest.approx(2.0, abs=0.05)
+
+
+def test_a_sight_limited_plan_can_shed_its_speed_within_sight_and_stays_feasible():
+    """sight caps the plan at what the car can shed within that distance to the lap's slowest corner; a cap
+    lowers speeds, never raises them, and keeps every braking step within the planned deceleration."""
+    track = held_out_track(1000, ENV.config.track)
+    offsets = reference.min_curvature_offsets(track, 3.0)
+    free = expert.racing_line(track, PARAMS, offsets, brake_scale=0.7).speed
+    capped = expert.racing_line(track, PARAMS, offsets, brake_scale=0.7, sight=60.0).speed
+    free, capped = np.asarray(free), np.asarray(capped)
+    car = PARAMS.car
+    mass = car.mass + PARAMS.resources.fuel_mass
+    grip = car.mu * 0.92 * np.asarray(track.friction) * 9.81
+    dec = 0.7 * min(car.max_brake_force / mass, grip.min())
+    cap = np.sqrt(free.min() ** 2 + 2 * dec * 60.0)
+    assert np.all(capped <= free + 1e-4)
+    assert capped.max() <= cap + 1e-3 and capped.max() < free.max()  # the long straight into turn 1 is capped
+    np.testing.assert_allclose(capped[free < cap - 1e-3], free[free < cap - 1e-3], rtol=1e-6)
+    ds, _ = expert.line_geometry(track, offsets)
+    # from every point the next is reachable with the planned braking (drag only helps)
+    drop = capped**2 - np.roll(capped, -1) ** 2
+    assert np.all(drop <= 2 * np.asarray(ds) * (0.7 * car.max_brake_force / mass + car.drag * capped**2 / mass) + 1e-3)
