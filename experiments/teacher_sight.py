@@ -46,8 +46,8 @@ def main(argv=None) -> None:
         limit = reference.limit_lap_times(track, params, min_time_steps=0)["min_curvature"]
         return plan, lap["lap_time"], lap["completed"], limit
 
-    rows = {sight: jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(lambda s: one(s, sight)))(seeds))
-            for sight in sights}
+    batched = jax.jit(jax.vmap(one, in_axes=(0, None)), static_argnums=1)
+    rows = {sight: jax.tree_util.tree_map(np.asarray, batched(seeds, sight)) for sight in sights}
     free_plan = rows[None][0]
     print(f"{len(seeds)} tracks ({args.seeds}); teacher pace {args.pace}")
     for sight, (plan, lap, done, limit) in rows.items():

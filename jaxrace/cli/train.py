@@ -100,7 +100,8 @@ def _run_layer(args) -> dict:
 # DriverConfig field <- the flag (argparse dest) that overrides the preset's value when given
 DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_updates", "num_envs": "envs",
                 "box_request_rate": "box_rate", "teacher_line": "teacher_line", "teacher_line_margin": "teacher_margin",
-                "teacher_brake_scale": "teacher_brake", "teacher_sight": "teacher_sight", "teacher_pace": "teacher_pace",
+                "teacher_brake_scale": "teacher_brake", "teacher_sight": "teacher_sight",
+                "teacher_pace": "teacher_pace",
                 "steer_grip": "steer_grip", "view_metres": "view_metres",
                 "random_start": "random_start", "crash_cost": "crash_cost", "bc_floor": "bc_floor"}
 
