@@ -69,11 +69,11 @@ def saved_steer_grip(meta: dict) -> float:
 
 
 # ------------------------------------------------------------------------------------------- strategists
-def pit_metadata(hidden, obs_dim: int, config, **extra) -> dict:
+def pit_metadata(hidden, obs_dim: int, config, n_actions: int = 2, **extra) -> dict:
     """What a strategist export records (every writer of pit.npz goes through here)."""
     return {
         "layer": "pit",
-        "network": {"class": "PitMLP", "hidden": list(hidden), "obs_dim": obs_dim, "n_actions": 2,
+        "network": {"class": "PitMLP", "hidden": list(hidden), "obs_dim": obs_dim, "n_actions": n_actions,
                     "activation": "leaky_relu"},
         "config": export.config_to_dict(config),
         **extra,
@@ -86,6 +86,9 @@ def load_pit(stem: Path):
     if meta.get("layer") != "pit":
         raise ExportError(f"{stem}.json is not a strategist export (layer {meta.get('layer')!r})")
     net = meta["network"]
+    if net.get("n_actions", 2) != 2:
+        raise ExportError(f"{stem}: a strategist of the stint race ({net.get('n_actions')} actions: compound and "
+                          "fuel at every stop) does not race the full env, whose stops are box or stay out")
     if net.get("obs_dim") not in PIT_OBS_DIMS:
         raise ExportError(f"{stem}: the race needs a strategist that reads fuel, tire, laps left (obs_dim 3) and "
                           f"optionally the lap's fuel and wear (5) and the last lap time (6), got obs_dim "

@@ -47,7 +47,8 @@ class MLPTower(nn.Module):
 class PitMLP(nn.Module):
     """Strategist actor-critic: separate towers so the value's scale does not disturb the policy.
 
-    obs (..., obs_dim) floats in [0, 1] -> (logits (..., n_actions) over {stay out, box}, value (...,)).
+    obs (..., obs_dim) floats in [0, 1] -> (logits (..., n_actions) over {stay out, box}, or {stay out, box with
+    compound c and fuel f ...} (sim.stints), value (...,)).
     """
 
     hidden: Sequence[int] = (64, 64)

@@ -1,9 +1,10 @@
 """PPO for the pit-stop strategist on a vmapped batch of lap-level strategy envs.
 
 `make_train(config, env=None)` -> pure `train(key, env_params=None)`: one jitted program (init, then a scan
-over updates), vmappable over seeds. The env defaults to `StrategyEnv(config.env)`; any env with its API
-(reset/step, `obs_dim`, `race(policy, params)` for the greedy evaluation) trains the same way, which is how the
-tests prove this learner on probe envs. For a host loop with progress between chunks use `make_train_parts`.
+over updates), vmappable over seeds. The env defaults to `StrategyEnv(config.env)` (or `sim.stints.StintEnv`
+with `config.stint`); any env with its API (reset/step, `obs_dim`, `race(policy, params)` for the greedy
+evaluation, optionally `num_actions`) trains the same way, which is how the tests prove this learner on probe
+envs. For a host loop with progress between chunks use `make_train_parts`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from flax.training.train_state import TrainState
 from jaxrace.learn import ppo
 from jaxrace.learn.distributions import categorical
 from jaxrace.learn.networks import PitMLP
-from jaxrace.sim import strategy
+from jaxrace.sim import stints, strategy
 from jaxrace.sim.wrappers import AutoReset
 
 
@@ -40,6 +41,8 @@ class PitTrainConfig:
         learning_rate=6e-3, gamma=1.0, gae_lambda=0.95, ent_coef=0.003, num_epochs=1, num_minibatches=16,
     )
     env: strategy.StrategyConfig = strategy.StrategyConfig()
+    # the richer race (sim.stints: compounds, fuel load, safety cars) instead of StrategyEnv when given
+    stint: stints.StintConfig | None = None
 
     @property
     def steps_per_update(self) -> int:
@@ -94,8 +97,9 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int
     races that finished during the rollout, and the greedy policy's T_total on the evaluation race (lap 0, full).
     env: default `StrategyEnv(config.env)`; env_params default `env.default_params()` (the packaged table).
     """
-    network = PitMLP(hidden=config.hidden)
-    env = strategy.StrategyEnv(config.env) if env is None else env
+    if env is None:
+        env = strategy.StrategyEnv(config.env) if config.stint is None else stints.StintEnv(config.stint)
+    network = PitMLP(hidden=config.hidden, n_actions=getattr(env, "num_actions", 2))
     truncates = getattr(env, "truncates", True)
     optimizer = ppo.make_optimizer(config.ppo, config.num_updates, scalable=lr_axis)
     if config.advantage_norm not in ("batch", "minibatch"):
@@ -187,8 +191,9 @@ def make_train_parts(config: PitTrainConfig, lr_axis: bool = False, devices: int
         metrics = dict(losses)
         metrics["mean_reward"] = batch_sum(jnp.sum(transitions.reward)) / transitions.reward.size / devices
         metrics["rollout_t_total"] = batch_sum(jnp.sum(jnp.where(finished, race_time, 0.0))) / jnp.maximum(races, 1)
-        metrics["greedy_t_total"] = greedy.t_total
-        metrics["greedy_dnf"] = greedy.dnf
+        # one evaluation race (StrategyEnv) or the mean over a fixed set of sampled ones (sim.stints.StintEnv)
+        metrics["greedy_t_total"] = jnp.mean(greedy.t_total)
+        metrics["greedy_dnf"] = jnp.mean(greedy.dnf.astype(jnp.float32))
         return Runner(train_state, env_state, obs, key, env_params), metrics
 
     def run(runner: Runner, n_updates: int):

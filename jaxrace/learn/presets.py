@@ -8,6 +8,7 @@ from jaxrace.errors import ConfigError
 from jaxrace.learn import joint, ppo
 from jaxrace.learn.driver import DriverConfig
 from jaxrace.learn.pit import PAPER_PPO, PitTrainConfig
+from jaxrace.sim.stints import StintConfig
 from jaxrace.sim.strategy import StrategyConfig
 
 DRIVER_PRESETS = ("default", "racing", "small", "tiny")
@@ -54,6 +55,18 @@ def pit_preset(name: str = "fast", reward_mode: str = "race_time", race_laps: in
             advantage_norm="minibatch",
         )
     raise ConfigError(f"unknown preset {name!r}; choose from {PIT_PRESETS}")
+
+
+def stint_pit_preset(stint: StintConfig | None = None) -> PitTrainConfig:
+    """The strategist on the stint race (sim.stints: compounds, fuel load, safety cars): each rollout is one
+    whole race per env (the grid decision and every lap). Sixteen actions, where a good plan differs from a
+    worse one by a few seconds of ~800 behind random safety cars: a larger batch, two epochs and more entropy
+    than the lap-table preset (measured on 2 seeds: 0.33-0.50 % from the optimum against 1.4-1.6 % with the
+    lap table's settings; experiments/results/stint_strategist.txt)."""
+    stint = StintConfig() if stint is None else stint
+    return PitTrainConfig(num_envs=2048, num_steps=stint.race_laps + 1, num_updates=160, hidden=(64, 64), stint=stint,
+                          ppo=ppo.PPOConfig(learning_rate=2e-3, gamma=1.0, gae_lambda=0.95, ent_coef=0.03,
+                                            num_epochs=2, num_minibatches=32))
 
 
 def joint_preset(name: str) -> joint.JointConfig:

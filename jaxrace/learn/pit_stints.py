@@ -1,0 +1,58 @@
+"""The learned strategist on the stint race (sim.stints: compounds, fuel load, safety cars) beside its exact
+references, all on the same sampled races: the expectimax optimum (its DP value and its policy raced), the
+hindsight bound (knows the safety cars in advance), the best fixed rule and the best open-loop plan (with and
+without boxing under a safety car inside its window)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from jaxrace.learn import pit as pit_train
+from jaxrace.learn.networks import PitMLP
+from jaxrace.sim import stint_references as refs
+from jaxrace.sim import stints
+
+REPORT_SEED = 12345  # the races a report scores on: not the trainer's own evaluation races (StintConfig.eval_seed)
+
+
+def report_races(params: stints.StintParams, config: stints.StintConfig, races: int, seed: int = REPORT_SEED):
+    """(races, race_laps) safety-car ages of the sampled races every strategy is scored on."""
+    keys = stints.race_keys(races, seed)
+    return jax.vmap(lambda key: stints.draw_safety_cars(key, params.sc_rate, config))(keys)
+
+
+def learned_t_total(config: pit_train.PitTrainConfig, seed_params: Any, params: stints.StintParams, sc_laps):
+    """(seeds, races) T_total of each seed's greedy strategist (params with a leading seed axis)."""
+    network = PitMLP(hidden=config.hidden, n_actions=config.stint.num_actions)
+
+    def one(p):
+        policy = pit_train.greedy_policy(network, p)
+        return stints.evaluate_sc(lambda obs, state: policy(obs), params, config.stint, sc_laps).t_total
+
+    return jax.vmap(one)(seed_params)
+
+
+def references(params: stints.StintParams, config: stints.StintConfig, sc_laps) -> dict:
+    """Mean T_total (s) of every reference on the races, and what the best baselines are."""
+    optimum = refs.expectimax(params, config)
+    optimal = stints.evaluate_sc(refs.table_policy(optimum, config), params, config, sc_laps)
+    bound = jax.vmap(lambda sc: refs.hindsight(params, config, sc))(sc_laps)
+    rule, fixed, _ = refs.best_fixed_rule(params, config, sc_laps)
+    search = refs.search_open_loop(params, config, sc_laps)
+    return {
+        "t_total": {
+            "expectimax_value": float(optimum.value),
+            "expectimax": float(optimal.mean_t_total),
+            "hindsight": float(jnp.mean(bound)),
+            "best_fixed_rule": float(fixed.mean_t_total),
+            "open_loop_plan": float(jnp.mean(search.best_t)),
+            "open_loop_plan_sc_box": float(jnp.mean(search.sc_best_t)),
+            "worst_sensible_plan": float(jnp.mean(search.worst_t)),
+        },
+        "best_fixed_rule": rule,
+        "open_loop_plan": refs.describe_plan(search.best, config),
+        "open_loop_sc_window": int(search.sc_window),
+    }

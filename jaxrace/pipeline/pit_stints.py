@@ -1,0 +1,79 @@
+"""A strategist training run on the stint race (sim.stints): `seeds` strategists trained at once (vmapped, one
+jitted loop), scored with the exact references on the same sampled races, the best seed exported as
+OUT/pit.npz + .json."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxrace.io import export
+from jaxrace.learn import artifacts, loop, pit_stints
+from jaxrace.learn import pit as pit_train
+from jaxrace.pipeline.pit import _chunk_size
+from jaxrace.sim import stints
+
+
+def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, seeds: int = 8, seed: int = 0,
+                    races: int = 1000, force: bool = False, callbacks=()) -> dict:
+    """Train, score on `races` sampled races, export the best seed (out_dir None: no export); the report dict.
+
+    callbacks: jaxrace.learn.loop's protocol, row = {"update", "t_total"} (the seed-mean greedy T_total on the
+    trainer's fixed evaluation races). t_total: mean T_total (s) over the scored races of the learned seeds
+    (`learned`: their mean; `learned_per_seed`) and of every reference; gaps are fractions of race time."""
+    start = time.perf_counter()
+    stint = config.stint
+    env = stints.StintEnv(stint)
+    params = env.default_params()
+    init, run = pit_train.make_train_parts(config, env=env)
+    chunk = _chunk_size(config.num_updates)
+    keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
+    init_seeds = jax.jit(jax.vmap(init, in_axes=(0, None)))
+    run_chunk = jax.jit(jax.vmap(lambda runner: run(runner, chunk)))
+    runner = init_seeds(keys, params)
+    run_chunk = run_chunk.lower(runner).compile()
+    compile_s = time.perf_counter() - start
+
+    train_start = time.perf_counter()
+    curve = []
+    loop.notify(callbacks, "on_start", config.num_updates, 0, [])
+    for index in range(config.num_updates // chunk):
+        runner, metrics = run_chunk(runner)
+        curve.append(np.asarray(metrics["greedy_t_total"]).mean(axis=0))  # blocks: progress is real
+        loop.notify(callbacks, "on_chunk", {"update": (index + 1) * chunk, "t_total": float(curve[-1][-1])}, runner)
+    loop.notify(callbacks, "on_end", [])
+    train_s = time.perf_counter() - train_start
+
+    sc_laps = pit_stints.report_races(params, stint, races)
+    learned = np.asarray(jax.jit(lambda p: pit_stints.learned_t_total(config, p, params, sc_laps))(
+        runner.train_state.params)).mean(axis=1)
+    ref = pit_stints.references(params, stint, sc_laps)
+    t = ref["t_total"]
+    best = int(np.argmin(learned))
+    report = {
+        "layer": "pit", "race": "stints", "seeds": seeds, "races": races, "race_laps": stint.race_laps,
+        "t_total": {"learned": float(learned.mean()), **t},
+        "learned_per_seed": learned.tolist(),
+        "gap_to_expectimax": float(learned.mean() / t["expectimax"] - 1),
+        "worst_seed_gap_to_expectimax": float(learned.max() / t["expectimax"] - 1),
+        "lead_over_best_fixed_rule": float(1 - learned.mean() / t["best_fixed_rule"]),
+        "lead_over_open_loop_plan": float(1 - learned.mean() / t["open_loop_plan"]),
+        "spread": float(t["worst_sensible_plan"] / t["expectimax"] - 1),
+        "open_loop_plan": ref["open_loop_plan"],
+        "best_seed_index": best,
+        "learning_curve_t_total": np.concatenate(curve).tolist(),
+        "compile_s": compile_s, "train_s": train_s, "env_steps": config.total_steps * seeds,
+        "steps_per_s": config.total_steps * seeds / train_s,
+    }
+    if out_dir is not None:
+        metadata = artifacts.pit_metadata(config.hidden, stint.obs_dim, config, n_actions=stint.num_actions,
+                                          preset="stints", seed=seed, seed_index=best, seeds=seeds,
+                                          results={k: report[k] for k in ("t_total", "gap_to_expectimax")})
+        best_params = jax.tree_util.tree_map(lambda x: np.asarray(x[best]), runner.train_state.params)
+        npz, meta = export.save_params(Path(out_dir) / "pit", best_params, metadata, force=force)
+        report["out"] = {"params": str(npz), "metadata": str(meta)}
+    report["wall_s"] = time.perf_counter() - start
+    return report

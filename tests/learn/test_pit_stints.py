@@ -1,0 +1,66 @@
+"""The strategist's PPO on the stint race (compounds, fuel load, safety cars): it learns to near the expectimax
+optimum of a short race, and the pipeline reports it beside every reference on the same sampled races."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jaxrace.learn import pit as pit_train
+from jaxrace.learn import pit_stints
+from jaxrace.learn.presets import stint_pit_preset
+from jaxrace.pipeline.pit_stints import train_stint_pit
+from jaxrace.sim import stint_references as refs
+from jaxrace.sim import stints
+
+SHORT = stints.StintConfig(race_laps=8, tank_laps=5, fuel_options=(0.5, 1.0), sc_length=(2, 2), eval_races=128)
+
+
+def short_config(updates: int = 40) -> pit_train.PitTrainConfig:
+    config = stint_pit_preset(SHORT)
+    return dataclasses.replace(config, num_envs=256, num_updates=updates)
+
+
+def test_the_strategist_learns_the_short_stint_race_to_near_its_optimum():
+    config = short_config()
+    env = stints.StintEnv(SHORT)
+    params = env.default_params()
+    runner, metrics = jax.jit(pit_train.make_train(config, env=env))(jax.random.PRNGKey(0), params)
+    curve = np.asarray(metrics["greedy_t_total"])
+    sc_laps = pit_stints.report_races(params, SHORT, 256)
+    seed_params = jax.tree_util.tree_map(lambda x: x[None], runner.train_state.params)
+    learned = float(np.mean(pit_stints.learned_t_total(config, seed_params, params, sc_laps)))
+    optimum = stints.evaluate_sc(refs.table_policy(refs.expectimax(params, SHORT), SHORT), params, SHORT, sc_laps)
+    assert curve[-1] < curve[0]  # it learned (the first greedy policy is near uniform's argmax)
+    assert learned <= 1.01 * float(optimum.mean_t_total)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("stints")
+    return out, train_stint_pit(out, short_config(updates=4), seeds=2, races=64)
+
+
+def test_the_pipeline_reports_the_learned_strategist_beside_every_reference(trained):
+    tmp_path, report = trained
+    t = report["t_total"]
+    for name in ("learned", "expectimax", "expectimax_value", "hindsight", "best_fixed_rule", "open_loop_plan",
+                 "open_loop_plan_sc_box", "worst_sensible_plan"):
+        assert np.isfinite(t[name]), name
+    assert t["hindsight"] <= t["expectimax"] + 1e-3
+    assert t["expectimax"] <= min(t["best_fixed_rule"], t["open_loop_plan"]) + 0.5  # 64 races: MC tolerance
+    assert len(report["learned_per_seed"]) == 2
+    meta = json.loads((tmp_path / "pit.json").read_text())
+    assert meta["network"]["n_actions"] == SHORT.num_actions and meta["network"]["obs_dim"] == SHORT.obs_dim
+
+
+def test_a_stint_strategist_export_is_refused_by_the_full_env_race(trained):
+    from jaxrace.errors import ExportError
+    from jaxrace.learn import artifacts
+
+    with pytest.raises(ExportError, match="stint race"):
+        artifacts.load_pit(trained[0] / "pit")
