@@ -63,6 +63,10 @@ def behaviour(stats: S.RaceStats, config: S.StintConfig) -> list[str]:
         seq = [action_name(race[0], config).split()[0][0].upper() if race[0] else "M"]
         seq += [action_name(a, config).split()[0][0].upper() for a in race[1:] if a > 0]
         sequences["-".join(seq)] += 1
+    races_on = {c: np.mean([any(S.COMPOUNDS[(a - 1) // len(config.fuel_options)] == c if a else c == "medium"
+                                for a in [race[0], *race[1:][race[1:] > 0]]) for race in actions])
+                for c in S.COMPOUNDS}
+    lines.append("races driving each compound: " + ", ".join(f"{c} {v:.0%}" for c, v in races_on.items()))
     lines.append("compound sequences: "
                  + ", ".join(f"{s} {n / len(actions):.0%}" for s, n in sequences.most_common(6)))
     under = boxed & (sc > 0)
@@ -174,9 +178,10 @@ def main(argv=None) -> int:
         f"searched: fixed rules {n_rules} (theta 0-0.6 step 0.05 x end guard 0/2/4 x start compound x start fill x "
         f"stop compound x stop-fill cap; plain fills: start full, no cap, {n_plain}), each scored on the first "
         f"{min(args.rule_races, args.races)} races, the best 16 raced on all",
-        f"          open-loop plans {ol.searched} (0-3 stops at any laps, any compound per stint, each stint filled "
-        f"to the smallest option covering its green laps), ranked with no SC; the best {args.top} raced on all races "
-        f"(+ SC box, windows 1-4 laps); worst sensible: 1-3 stops, <= 1 lap below the cliff, "
+        f"          open-loop plans {ol.searched} (0-{R.MAX_STOPS} stops at any laps, any compound per stint, each "
+        f"stint filled to the smallest option covering its green laps), ranked with no SC; the best {args.top} raced "
+        f"on all races "
+        f"(+ SC box, windows 1-4 laps); worst sensible: 1-{R.MAX_STOPS} stops, <= 1 lap below the cliff, "
         f"stints >= 3 laps, among the {args.top} slowest such with no SC",
         f"wall time (s): expectimax {t_ex:.1f}, its races {t_dp:.1f}, hindsight {t_hs:.1f} ({args.races} races), "
         f"fixed rules {t_rule:.1f} + plain {t_plain:.1f}, open-loop search {t_ol:.1f} (includes compiles)",

@@ -193,7 +193,7 @@ def best_fixed_rule(params, config, sc_laps, rules: FixedRule | None = None, sea
 
 
 # ------------------------------------------------------------------------------------------ open-loop plans
-MAX_STOPS = 4
+MAX_STOPS = 4  # the default 8-lap tank needs 3 stops in 25 laps: plans up to one more than that
 
 
 @struct.dataclass
@@ -297,7 +297,7 @@ class OpenLoopSearch:
 def search_open_loop(params, config, sc_laps, top: int = 256, windows=(1, 2, 3, 4), max_stops: int = MAX_STOPS,
                      min_stint: int = 3):
     """Every plan of enumerate_plans is raced with no SC; the `top` best of those (and the `top` worst
-    sensible ones: 1-3 stops, at most one lap below the cliff, no stint shorter than min_stint laps, no DQ)
+    sensible ones: 1 to max_stops stops, at most one lap below the cliff, no stint shorter than min_stint laps, no DQ)
     are raced on all races (R, N); the best and worst by mean T_total are reported, and the best of the top
     plans with the SC box for each window."""
     plans, cliff_laps, stop_count, shortest = enumerate_plans(params, config, max_stops)

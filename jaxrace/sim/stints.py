@@ -71,8 +71,8 @@ class StintConfig:
     """Static settings (hashable): everything that fixes a shape or a lattice."""
 
     race_laps: int = 25
-    tank_laps: int = 15  # green laps on a full tank: a 25-lap race needs a stop
-    fuel_options: tuple = (1 / 3, 1 / 2, 2 / 3, 5 / 6, 1.0)  # "fill to" levels, tanks; multiples of the quantum
+    tank_laps: int = 8  # green laps on a full tank: a 25-lap race needs three stops
+    fuel_options: tuple = (0.5, 0.625, 0.75, 0.875, 1.0)  # "fill to" levels, tanks (4-8 laps); multiples of the quantum
     sc_length: tuple = (2, 4)  # a SC lasts L laps, L uniform on [min, max]
     require_two_compounds: bool = False
     dnf_penalty_s: float = 1000.0  # dominates any finished race
@@ -174,25 +174,33 @@ PER_COMPOUND = ("pace_s", "wear_per_lap", "deg_s", "cliff")
 
 
 def default_params(**overrides) -> StintParams:
-    """The tuned race (experiments/strategy_spread.py): ~27 s laps. Softs are 0.5 s faster than mediums and
-    wear twice as fast (the cliff after ~5 laps, mediums ~9, hards ~16, hards 1.5 s slower than softs); a
-    full tank costs 3 s a lap (0.3 s per 10 %); a stop loses 22 s in the lane, 4 s under a SC; a SC starts on
-    10 % of the eligible green laps (~2 SC periods a race; 9 races in 10 see one)."""
+    """The tuned race (experiments/strategy_spread.py): ~27 s laps. Softs are 0.7 s faster than mediums and
+    wear twice as fast, hards 0.6 s slower than mediums and last the race (on a part-full tank the cliff comes
+    after ~4 laps on softs, ~8 on mediums, ~25 on hards); a full tank costs 3 s a lap (0.3 s per 10 %) and
+    wears the tyres 1.5 times as fast as an empty car. A stop is endurance-sized: 22 s in the lane, refuelling
+    at 42 s a tank (~5 s per lap of fuel), then 4 s for the tyres: ~54 s on a green lap for 2/3 of a tank, 0.3
+    of that under a SC. A SC starts on 5.8 % of the eligible green laps and runs 2-4 laps: three races in four
+    see one.
+
+    Why the stops are that large: the only uncertainty is the SCs, so what a closed-loop strategist gains over
+    a fixed plan or rule is, roughly, (1 - sc_stop_share) * (cost of a green stop) * (the SCs it can use that
+    the plan does not hit by chance). With F1-like stops (~30 s) that is ~0.6 % of the race; the issue's
+    >= 1.5 % lead over both baselines needs stops of about two laps."""
     values = dict(
         base_lap_s=27.0,
-        pace_s=(0.0, 0.5, 1.5),
-        wear_per_lap=(0.15, 0.075, 0.043),
-        wear_fuel=0.0,
-        deg_s=(3.0, 3.0, 3.0),
-        cliff=(0.3, 0.3, 0.3),
-        cliff_s=12.0,
+        pace_s=(0.0, 0.7, 1.3),
+        wear_per_lap=(0.134, 0.066, 0.023),
+        wear_fuel=0.5,
+        deg_s=(4.0, 4.0, 4.0),
+        cliff=(0.28, 0.28, 0.28),
+        cliff_s=19.0,
         fuel_mass_s=3.0,
         lane_loss_s=22.0,
-        refuel_s=6.0,
-        tyre_change_s=2.5,
-        sc_stop_share=0.35,
+        refuel_s=42.0,
+        tyre_change_s=4.0,
+        sc_stop_share=0.3,
         sc_lap_s=37.8,
-        sc_rate=0.05,
+        sc_rate=0.058,
     )
     unknown = set(overrides) - set(values)
     if unknown:

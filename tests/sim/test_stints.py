@@ -91,7 +91,7 @@ def test_grid_step_sets_up_the_car_at_no_cost():
 
 
 def test_a_stop_costs_more_the_more_fuel_it_adds():
-    entry = CONFIG.option_quanta[0] + 2  # at the pit entry: a little above the smallest option
+    entry = CONFIG.option_quanta[0] + 1  # at the pit entry: a little above the smallest option
     state = on_lap(5, fuel=entry + 2, age=10)
     seconds = [float(drive(state, S.box_action("medium", fill, CONFIG))[4]["lap_seconds"])
                for fill in CONFIG.fuel_options]
@@ -144,6 +144,27 @@ def test_compounds_differ_in_pace_and_wear():
     assert float(info["lap_seconds"]) == pytest.approx(float(PARAMS.sc_lap_s))
 
 
+def test_tyre_level_is_the_wear_summed_lap_by_lap():
+    """The lattice claim: (fuel, age, compound) fix the level, whatever mix of green and SC laps got there."""
+    sc = np.zeros(CONFIG.race_laps, np.int32)
+    sc[4:7] = [1, 2, 3]
+    params = PARAMS.replace(wear_fuel=jnp.asarray(0.5))
+    state = on_lap(2, fuel=10, age=6, sc_laps=sc)
+    compound, fill = 1, CONFIG.option_quanta[-1]
+    _, state, _, _, _ = drive(state, S.box_action(compound, CONFIG.fuel_options[-1], CONFIG), params=params)
+    fuel, worn = float(state.fuel), 0.0
+    wear, heavy, q = float(params.wear_per_lap[compound]), float(params.wear_fuel), CONFIG.fuel_quanta
+    for lap in range(3, 11):
+        _, state, _, _, _ = drive(state, S.STAY_OUT, params=params)
+        for _ in range(1 if sc[lap] else 2):  # the half-laps driven, each at its midpoint fuel
+            worn += wear / 2 * (1 + heavy * (fuel - 0.5) / q)
+            fuel -= 1
+        assert int(state.fuel) == fuel and int(state.age) + int(state.fuel) == fill  # fitted with fuel + age
+        level = float(S.tyre_level(state.fuel, state.age, compound, params, CONFIG))
+        assert level == pytest.approx(max(1 - worn, 0.0), abs=1e-5)
+    assert 0.0 < level < 1 - 6.5 * wear - 1e-3  # 6.5 laps' wear (3 SC laps count half), more on a heavy car
+
+
 def test_safety_cars_are_seeded_and_do_not_depend_on_the_policy():
     keys = S.race_keys(512, 3)
     draw = jax.jit(jax.vmap(lambda k: ENV.reset(k, PARAMS)[1].sc_laps))
@@ -153,7 +174,7 @@ def test_safety_cars_are_seeded_and_do_not_depend_on_the_policy():
     # lap 1 and the last lap never start one; lengths within sc_length; ages count up by one
     assert np.all(first[:, 0] == 0) and np.all(first[:, -1] != 1)
     lo, hi = CONFIG.sc_length
-    assert first.max() <= hi and 0.5 < np.mean(first.max(1) > 0) < 1.0
+    assert first.max() <= hi and 0.6 <= np.mean(first.max(1) > 0) <= 0.8  # most races, not all, see a SC
     steps = np.diff(first, axis=1)
     assert np.all((steps == 1) | (first[:, 1:] <= 1))
     ends = (first[:, :-1] > 0) & (first[:, 1:] != first[:, :-1] + 1)  # a SC ended after a full length
