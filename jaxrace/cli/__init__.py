@@ -109,6 +109,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--view-metres", type=float, default=None,
                      help="width of the driver's camera view in metres (default: the preset's, 80; racing: 110; "
                      "the car sits 78 %% of the way down, so it sees ~0.68x this far ahead)")
+    drv.add_argument("--car-row", type=float, default=None,
+                     help="how far down the view the car sits, in [0.5, 0.95] (default: the preset's, 0.78); lower "
+                     "sees further ahead at the same zoom")
     drv.add_argument("--random-start", type=float, default=None,
                      help="share of training episodes that start anywhere on the lap at speed, not on the grid "
                      "(default: the preset's, 0; racing: 0.3)")

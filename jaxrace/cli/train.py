@@ -102,7 +102,7 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
                 "box_request_rate": "box_rate", "teacher_line": "teacher_line", "teacher_line_margin": "teacher_margin",
                 "teacher_brake_scale": "teacher_brake", "teacher_sight": "teacher_sight",
                 "teacher_pace": "teacher_pace",
-                "steer_grip": "steer_grip", "view_metres": "view_metres",
+                "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
                 "random_start": "random_start", "crash_cost": "crash_cost", "bc_floor": "bc_floor"}
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from jaxrace.errors import ExportError, LapTableError
 from jaxrace.io import export
 from jaxrace.learn.networks import DriverActor, PitMLP, ResetLSTM
-from jaxrace.sim import strategy
+from jaxrace.sim import render, strategy
 from jaxrace.sim.track import TrackConfig
 
 PIT_OBS_DIMS = (3, 5, 6)  # fuel, tire, laps left; + the lap's fuel and wear; + the last lap time
@@ -27,7 +27,8 @@ def driver_metadata(config, seed: int) -> dict:
         "network": {"class": "DriverActor", "encoder": config.encoder, "hidden": config.hidden,
                     "extra_inputs": 1 if config.box_input else 0},
         "env": {"frame_size": config.frame_size, "view_metres": config.view_metres,
-                "action_repeat": config.action_repeat, "steer_grip": config.steer_grip},
+                "action_repeat": config.action_repeat, "steer_grip": config.steer_grip,
+                "car_row": config.car_row},
         "config": export.config_to_dict(config),
         "seed": seed,
     }
@@ -66,6 +67,19 @@ def saved_steer_grip(meta: dict) -> float:
     """The steering ratio a driver was trained with (EnvConfig.steer_grip); exports from before it existed
     drove a fixed ratio (0)."""
     return float(meta.get("env", {}).get("steer_grip", 0.0))
+
+
+def saved_car_row(meta: dict) -> float:
+    """Where in its frames a driver saw its car (EnvConfig.car_row); exports from before it existed saw it at
+    render.CAR_ROW_FRACTION."""
+    return float(meta.get("env", {}).get("car_row", render.CAR_ROW_FRACTION))
+
+
+def saved_camera(meta: dict) -> dict:
+    """The EnvConfig fields that rebuild the frames and the steering a driver export was trained with."""
+    env = meta.get("env", {})
+    return {"frame_size": env["frame_size"], "view_metres": env["view_metres"],
+            "steer_grip": saved_steer_grip(meta), "car_row": saved_car_row(meta)}
 
 
 # ------------------------------------------------------------------------------------------- strategists

@@ -35,7 +35,7 @@ from jaxrace.errors import ConfigError
 from jaxrace.learn import ppo
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import Critic, DriverActor, ResetLSTM, box_state_input, from_env_action, to_env_action
-from jaxrace.sim import expert, reference
+from jaxrace.sim import expert, reference, render
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
 from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels, RandomStart
@@ -80,6 +80,8 @@ class DriverConfig:
     hidden: int = 256
     frame_size: int = 64
     view_metres: float = 80.0
+    # how far down the view the car sits (EnvConfig.car_row): lower sees further ahead at the same zoom
+    car_row: float = render.CAR_ROW_FRACTION
     # The car's steering ratio (EnvConfig.steer_grip). 0: fixed, as every driver before the racing preset. 1.5
     # (the racing preset): full lock asks 1.5x the road grip at any speed above ~11 m/s; with a fixed ratio the
     # whole grip lies within ~7 % of the steering range at 35 m/s, and a student's small steering error leaves
@@ -126,6 +128,9 @@ class DriverConfig:
                 raise ConfigError(f"DriverConfig.{name} must be an integer >= 0, got {v!r}")
         if not self.view_metres > 0.0:
             raise ConfigError(f"DriverConfig.view_metres must be > 0, got {self.view_metres}")
+        if not 0.5 <= self.car_row <= 0.95:
+            raise ConfigError(f"DriverConfig.car_row must be in [0.5, 0.95] (share of the view above the car), got "
+                              f"{self.car_row}")
         if not self.steer_grip >= 0.0:
             raise ConfigError(f"DriverConfig.steer_grip must be >= 0 (0 = a fixed steering ratio), got "
                               f"{self.steer_grip}")
@@ -154,7 +159,7 @@ class DriverConfig:
 
     def env_config(self) -> EnvConfig:
         return EnvConfig(num_cars=1, track=self.track, frame_size=self.frame_size, view_metres=self.view_metres,
-                         steer_grip=self.steer_grip)
+                         steer_grip=self.steer_grip, car_row=self.car_row)
 
 
 @struct.dataclass

@@ -84,6 +84,6 @@ def joint_preset(name: str) -> joint.JointConfig:
 def joint_on_driver(config: joint.JointConfig, driver: DriverConfig) -> joint.JointConfig:
     """The joint config with the driver's architecture, frames and tracks (what `train all` warm-starts from)."""
     same = {name: getattr(driver, name) for name in ("encoder", "hidden", "frame_size", "view_metres",
-                                                      "action_repeat", "steer_grip", "track", "track_pool",
+                                                      "action_repeat", "steer_grip", "car_row", "track", "track_pool",
                                                       "track_seed")}
     return dataclasses.replace(config, driver=dataclasses.replace(config.driver, **same))

@@ -36,8 +36,8 @@ def start_from(runner, stem: Path, config):
     meta = export.load_metadata(stem)
     if meta.get("layer") != "driver":
         raise ConfigError(f"warm start {stem}.json is not a driver export")
-    saved = {**meta["env"], "steer_grip": artifacts.saved_steer_grip(meta)}
-    for key in ("frame_size", "view_metres", "action_repeat", "steer_grip"):
+    saved = {**meta["env"], **artifacts.saved_camera(meta)}
+    for key in ("frame_size", "view_metres", "action_repeat", "steer_grip", "car_row"):
         if saved.get(key) != getattr(config, key):
             raise ConfigError(f"warm start {stem}: the export's {key} is {saved.get(key)}, this run's "
                               f"{getattr(config, key)}")

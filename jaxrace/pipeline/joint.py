@@ -66,7 +66,7 @@ def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_s
     if driver_stem is not None:  # the pair trains with the camera and the steering its driver learned on
         meta = export.load_metadata(driver_stem)
         seen = {"view_metres": meta.get("env", {}).get("view_metres", config.driver.view_metres),
-                "steer_grip": artifacts.saved_steer_grip(meta)}
+                "steer_grip": artifacts.saved_steer_grip(meta), "car_row": artifacts.saved_car_row(meta)}
         config = dataclasses.replace(config, driver=dataclasses.replace(config.driver, **seen))
     trainer = joint.JointTrainer(config)
     env_params = trainer.env_params()

@@ -17,7 +17,7 @@ import numpy as np
 from jaxrace.errors import LapTableError, MeasurementError
 from jaxrace.io import export
 from jaxrace.io.files import atomic_write_text
-from jaxrace.learn.artifacts import load_driver, saved_steer_grip
+from jaxrace.learn.artifacts import load_driver, saved_camera
 from jaxrace.race import evaluate
 from jaxrace.sim import calibrate, strategy
 from jaxrace.sim import track as track_lib
@@ -35,8 +35,7 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
     make_policy, repeat, env_config = None, 1, EnvConfig(resource_mode=mode)
     if driver is not None:
         actor, actor_params, meta = load_driver(Path(driver).with_suffix(""))
-        env_config = EnvConfig(resource_mode=mode, frame_size=meta["env"]["frame_size"],
-                               view_metres=meta["env"]["view_metres"], steer_grip=saved_steer_grip(meta))
+        env_config = EnvConfig(resource_mode=mode, **saved_camera(meta))
         repeat = meta["env"]["action_repeat"]
         make_policy = lambda: evaluate.driver_policy(actor, actor_params)
     env = RaceEnv(env_config)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxrace.learn.artifacts import load_driver, saved_steer_grip, saved_track_config
+from jaxrace.learn.artifacts import load_driver, saved_camera, saved_track_config
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
 from jaxrace.sim import calibrate, expert, reference
@@ -207,8 +207,7 @@ def race_export_report(stem, seeds: list[int], laps: int = 3):
     actor, params, meta = load_driver(Path(stem))
     env_meta = meta["env"]
     track_cfg = saved_track_config(meta)
-    env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, frame_size=env_meta["frame_size"],
-                            view_metres=env_meta["view_metres"], steer_grip=saved_steer_grip(meta)))
+    env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, **saved_camera(meta)))
     env_params = env.default_params()
     repeat = env_meta["action_repeat"]
     # generous: 3x the limit-pace decisions for the race, so a slow but clean driver is not cut off

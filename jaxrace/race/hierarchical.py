@@ -14,7 +14,7 @@ from pathlib import Path
 
 from jaxrace.errors import ConfigError
 from jaxrace.io.files import atomic_write_text
-from jaxrace.learn.artifacts import load_driver, load_physical_table, load_pit, saved_track_config
+from jaxrace.learn.artifacts import load_driver, load_physical_table, load_pit, saved_camera, saved_track_config
 from jaxrace.race import report as race_eval
 from jaxrace.race.hierarchy import PitStrategy
 from jaxrace.sim import strategy
@@ -93,8 +93,8 @@ def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *,
     if versus is not None:  # the other pair's hierarchical race, same tracks, same program shape
         other = load_pair(*versus)
         # the same tracks and frames (each pair races with its own steering ratio, which its export records)
-        shape = lambda env: {k: v for k, v in env.items() if k != "steer_grip"}
-        if saved_track_config(other.meta) != track_cfg or shape(other.meta["env"]) != shape(meta["env"]):
+        shape = lambda m: {**m["env"], **saved_camera(m), "steer_grip": None}
+        if saved_track_config(other.meta) != track_cfg or shape(other.meta) != shape(meta):
             raise ConfigError(f"the versus pair's driver {versus[0]} was trained on another kind of track or frame "
                               f"than {driver}")
         entry = race_eval.Entry(race_eval.Kind.VERSUS, VERSUS, "learned", PitStrategy.learned(laps),

@@ -86,10 +86,15 @@ def lineup(laps: int, driver_table: strategy.LapTable, expert_table: strategy.La
     return entries
 
 
-def race_env(track_cfg, frame_size: int, view_metres: float, mode: str, cars: int = 1,
-             steer_grip: float = 0.0) -> RaceEnv:
-    return RaceEnv(EnvConfig(num_cars=cars, track=track_cfg, frame_size=frame_size, view_metres=view_metres,
-                             resource_mode=mode, steer_grip=steer_grip))
+def race_env(track_cfg, mode: str, driver_env: dict | None = None, cars: int = 1) -> RaceEnv:
+    """The race's env: with the frames, steering and camera a driver export records (driver_env, its
+    metadata's "env"; fields it predates take their old defaults), or without frames for the expert."""
+    camera = {}
+    if driver_env is not None:
+        camera = {"frame_size": driver_env["frame_size"], "view_metres": driver_env["view_metres"],
+                  "steer_grip": driver_env.get("steer_grip", 0.0),
+                  "car_row": driver_env.get("car_row", render.CAR_ROW_FRACTION)}
+    return RaceEnv(EnvConfig(num_cars=cars, track=track_cfg, resource_mode=mode, **camera))
 
 
 def held_out_pool(seeds, track_cfg):
@@ -131,11 +136,10 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
                 plans = track_plans(driver_table if kind == "learned" else expert_table).astype(bool)
                 strategies = strategies.replace(plan=strategies.plan.at[:, j].set(plans))
         if kind == "learned":
-            env = race_env(track_cfg, driver_env["frame_size"], driver_env["view_metres"], mode,
-                           steer_grip=driver_env.get("steer_grip", 0.0))
+            env = race_env(track_cfg, mode, driver_env)
             repeat, table = driver_env["action_repeat"], driver_table
         else:  # the expert drives at its calibrated rate, a decision every physics step, and needs no frames
-            env, repeat, table = race_env(track_cfg, 0, 48.0, mode), 1, expert_table
+            env, repeat, table = race_env(track_cfg, mode), 1, expert_table
         params = env.default_params()
         if env.config.frame_size:
             maps = jax.jit(render.build_textures, static_argnums=(1, 2))(pool, track_cfg, env.config.render_config)
@@ -505,8 +509,7 @@ def race_grid(seed: int, laps: int, cars: int, *, track_cfg, mode: str, actor, a
     """One race of `cars` cars on one track from a grid, with contact. Every car decides at the learned
     driver's rate (its action repeat), the expert included."""
     entries = grid_lineup(cars, laps, driver_table, expert_table)
-    env = race_env(track_cfg, driver_env["frame_size"], driver_env["view_metres"], mode, cars=cars,
-                   steer_grip=driver_env.get("steer_grip", 0.0))
+    env = race_env(track_cfg, mode, driver_env, cars=cars)
     params = env.default_params()
     repeat = driver_env["action_repeat"]
     race = hierarchy.make_race(

@@ -8,8 +8,11 @@
 `EnvConfig` is static and hashable (shapes: cars, track resolution, frame size, resource mode); `EnvParams` is
 a pytree of traced numbers, so changing a rate, the friction or the pit time never recompiles. Per-car arrays
 have a leading axis of `num_cars`; an action is (num_cars, 4) = steer [-1, 1], throttle [0, 1], brake [0, 1],
-box (>= 0.5 asks for a pit stop). `done` is for the whole environment: every car is out (finished, crashed,
-stalled) or the time limit is reached; `info` keeps terminated and truncated apart.
+box (>= 0.5 asks for a pit stop), or (num_cars, 6) with the stop's service after them: the compound to fit
+(an index into resources.COMPOUNDS; < 0 the same again) and the tank level to fill to ([0, 1]); a 4-column
+action asks for the same compound and a full tank. The service is fixed when the stop is asked for.
+`done` is for the whole environment: every car is out (finished, crashed, stalled) or the time limit is
+reached; `info` keeps terminated and truncated apart.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from jaxrace.sim.track import Track, TrackConfig
 
 ACTION_SIZE = 4
 ACTION_NAMES = ("steer", "throttle", "brake", "box")
+SERVICE_ACTION_SIZE = 6  # + the stop's compound and fuel level
+SERVICE_ACTION_NAMES = ACTION_NAMES + ("compound", "fuel_to")
 SPEED_SCALE = 50.0  # m/s, normalises the speed feature
 CURVATURE_SCALE = 20.0  # m, normalises curvature features (1/m)
 
@@ -50,6 +55,7 @@ class EnvConfig:
     view_metres: float = 48.0  # width of the view (zoom)
     hud: bool = True  # HUD strip: fuel, tire, speed, steering, box requested, driving backwards
     texture_size: int = 1024  # texels per side of each track's pre-rasterised map
+    car_row: float = render.CAR_ROW_FRACTION  # how far down the view the car sits (lower sees further ahead)
     # The car's steering ratio (CarParams.steer_grip, set by default_params): 0 = fixed (full lock = max_steer
     # at any speed); > 0 = speed-sensitive, full lock asks this multiple of the road grip. A driver export records
     # the value it trained with, and every face races it with the same.
@@ -72,7 +78,7 @@ class EnvConfig:
 
     @property
     def render_config(self) -> render.RenderConfig:
-        return render.RenderConfig(self.frame_size, self.view_metres, self.hud, self.texture_size)
+        return render.RenderConfig(self.frame_size, self.view_metres, self.hud, self.texture_size, self.car_row)
 
 
 @struct.dataclass
@@ -119,8 +125,8 @@ _NON_NEGATIVE = {
         "paper_fuel_rate_lo", "paper_fuel_rate_hi", "paper_tire_rate_lo", "paper_tire_rate_hi",
     ),
     "race": (
-        "pit_time", "decision_distance", "off_track_limit", "stall_speed", "grid_spacing", "progress_reward",
-        "time_cost", "off_track_cost", "crash_cost",
+        "pit_time", "refuel_time", "tyre_change_time", "decision_distance", "off_track_limit", "stall_speed",
+        "grid_spacing", "progress_reward", "time_cost", "off_track_cost", "crash_cost",
     ),
 }
 
@@ -162,6 +168,21 @@ def validate_params(params: EnvParams) -> EnvParams:
     v = value("resources", "cliff_at")
     if v is not None and not bool(np.all((v >= 0) & (v <= 1))):
         raise ValueError(f"EnvParams.resources.cliff_at must be in [0, 1], got {v!r}")
+    v = value("resources", "compound_grip")
+    if v is not None and not bool(np.all(v > 0)):
+        raise ValueError(f"EnvParams.resources.compound_grip must be > 0, got {v!r}")
+    v = value("resources", "compound_wear")
+    if v is not None and not bool(np.all(v >= 0)):
+        raise ValueError(f"EnvParams.resources.compound_wear must be >= 0, got {v!r}")
+    v, at = value("resources", "compound_cliff_shift"), value("resources", "cliff_at")
+    if v is not None and at is not None and not bool(np.all((at + v >= 0) & (at + v <= 1))):
+        raise ValueError(f"EnvParams.resources.cliff_at + compound_cliff_shift must be in [0, 1], got {at + v!r}")
+    v = value("resources", "start_fuel")
+    if v is not None and not bool(np.all((v > 0) & (v <= 1))):
+        raise ValueError(f"EnvParams.resources.start_fuel must be in (0, 1], got {v!r}")
+    v = value("resources", "start_compound")
+    if v is not None and not bool(np.all((v >= 0) & (v < len(resources.COMPOUNDS)))):
+        raise ValueError(f"EnvParams.resources.start_compound must index {resources.COMPOUNDS}, got {v!r}")
     v = value("car", "grass_grip")
     if v is not None and not bool(np.all(v <= 1)):
         raise ValueError(f"EnvParams.car.grass_grip must be <= 1, got {v!r}")
@@ -249,7 +270,8 @@ class RaceEnv:
             track=track,
             track_id=jnp.zeros((), jnp.int32) if track_id is None else track_id,
             car=car,
-            res=resources.init_resources(key, n, params.resources),
+            res=resources.init_resources(key, n, params.resources, params.resources.start_compound,
+                                         params.resources.start_fuel),
             race=race,
             step=jnp.zeros((), jnp.int32),
             texture=texture,
@@ -260,12 +282,12 @@ class RaceEnv:
     def _check_action(self, action):
         action = jnp.asarray(action)
         n = self.config.num_cars
-        if action.shape == (ACTION_SIZE,) and n == 1:
+        if action.ndim == 1 and n == 1:
             action = action[None]
-        if action.shape != (n, ACTION_SIZE):
+        if action.shape not in ((n, ACTION_SIZE), (n, SERVICE_ACTION_SIZE)):
             raise ValueError(
-                f"action must have shape ({n}, {ACTION_SIZE}) = (num_cars, [steer, throttle, brake, box]), "
-                f"got {tuple(action.shape)}"
+                f"action must have shape ({n}, {ACTION_SIZE}) = (num_cars, [steer, throttle, brake, box]) or "
+                f"({n}, {SERVICE_ACTION_SIZE}) with [compound, fuel_to] after them, got {tuple(action.shape)}"
             )
         if not jnp.issubdtype(action.dtype, jnp.floating):
             action = action.astype(jnp.float32)
@@ -281,6 +303,11 @@ class RaceEnv:
         throttle = jnp.clip(action[:, 1], 0.0, 1.0)
         brake = jnp.clip(action[:, 2], 0.0, 1.0)
         box_request = action[:, 3] >= 0.5
+        if action.shape[1] == SERVICE_ACTION_SIZE:  # the service a stop asked for now will give
+            asked = box_request & ~race.box_pending
+            compound = jnp.clip(jnp.round(action[:, 4]), -1, len(resources.COMPOUNDS) - 1).astype(jnp.int32)
+            race = race.replace(box_compound=jnp.where(asked, compound, race.box_compound),
+                                box_fuel=jnp.where(asked, jnp.clip(action[:, 5], 0.0, 1.0), race.box_fuel))
 
         active = ~(race.finished | race.crashed | race.stalled)
         on_grass = jnp.abs(race.lateral) > track.half_width[race.index]
@@ -318,6 +345,10 @@ class RaceEnv:
         )
         res = _tree_where(active, res, state.res)
         fuel_empty = (res.fuel <= 0.0) if cfg.resource_mode == "physical" else jnp.zeros_like(active)
+        fuel_to = race.box_fuel if cfg.resource_mode == "physical" else jnp.ones_like(race.box_fuel)
+        compound = jnp.where(race.box_compound >= 0, race.box_compound, res.compound)
+        service_time = (params.race.refuel_time * jnp.maximum(fuel_to - res.fuel, 0.0)
+                        + params.race.tyre_change_time)
         race, ev = advance(
             race,
             track,
@@ -331,8 +362,11 @@ class RaceEnv:
             active=active,
             fuel_empty=fuel_empty,
             params=params.race,
+            service_time=service_time,
         )
-        res = resources.refill(res, ev["pit_served"])
+        res = resources.refill(res, ev["pit_served"], compound, fuel_to)
+        race = race.replace(box_compound=jnp.where(ev["pit_served"], -1, race.box_compound),
+                            box_fuel=jnp.where(ev["pit_served"], 1.0, race.box_fuel))
         car = car.replace(speed=jnp.where(ev["pit_served"], jnp.minimum(car.speed, params.race.pit_speed), car.speed))
 
         rp = params.race
@@ -355,7 +389,9 @@ class RaceEnv:
             "race_time": race.race_time,
             "fuel": res.fuel,
             "tire": res.tire,
+            "compound": res.compound,
             "pit_stops": race.pit_stops,
+            "stop_time": ev["pit_added"],
             "pit_served": ev["pit_served"],
             "box_pending": race.box_pending,
             "decision_point": ev["decision_point"],
@@ -382,7 +418,7 @@ class RaceEnv:
         look = jnp.asarray(self.config.lookahead)
         curv = tracks.curvature_at(track, race.s[:, None] + look[None, :]) * CURVATURE_SCALE
         if self.config.resource_mode == "physical":
-            grip = resources.grip_factor(res.tire, params.resources)
+            grip = resources.grip_factor(res.tire, params.resources, res.compound)
         else:
             grip = jnp.ones_like(res.tire)
         num_laps = jnp.asarray(params.race.num_laps, jnp.float32)
@@ -427,6 +463,7 @@ class RaceEnv:
             steer=car.steer / jnp.maximum(params.car.max_steer, 1e-6),
             box=race.box_pending,
             backwards=jnp.cos(race.heading_error) < 0.0,
+            compound=res.compound,
         )
         xy = jnp.stack([car.x, car.y], axis=-1)
         if state.texture is not None:

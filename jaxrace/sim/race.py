@@ -24,7 +24,10 @@ class RaceParams:
     num_laps: int = 10
     dt: float = 0.02  # s per step (the source paper's 50 FPS)
     max_steps: int = 30_000  # time limit (truncation), steps
-    pit_time: float = 15.0  # s added to the race clock per stop
+    pit_time: float = 15.0  # s added to the race clock per stop: the lane loss
+    # a stop's service on top of the lane loss: refuelling, s per full tank added, and the tyre change
+    refuel_time: float = 0.0
+    tyre_change_time: float = 0.0
     pit_speed: float = 22.0  # m/s, pit-lane speed limit
     decision_distance: float = 60.0  # m before the pit section where the strategist is asked
     # m beyond the road edge: terminated. Kept under the track's grass gap so a car can never reach another
@@ -53,6 +56,8 @@ class RaceState:
     pit_time_total: jax.Array  # (C,) s
     pit_stops: jax.Array  # (C,) int
     box_pending: jax.Array  # (C,) bool: a stop was requested and not yet served
+    box_compound: jax.Array  # (C,) int: the set the pending stop fits (index into resources.COMPOUNDS; -1 same)
+    box_fuel: jax.Array  # (C,) the tank level the pending stop fills to
     in_pit_lane: jax.Array  # (C,) bool: in the pit section on the way to or from a stop
     finished: jax.Array  # (C,) bool
     finish_time: jax.Array  # (C,) s (0 until finished)
@@ -77,6 +82,8 @@ def init_race(progress, s, lateral, heading_error, index) -> RaceState:
         pit_time_total=zeros,
         pit_stops=izeros,
         box_pending=false,
+        box_compound=-jnp.ones(progress.shape, jnp.int32),
+        box_fuel=jnp.ones_like(progress),
         in_pit_lane=false,
         finished=false,
         finish_time=zeros,
@@ -113,8 +120,10 @@ def advance(
     active,
     fuel_empty,
     params: RaceParams,
+    service_time=0.0,
 ):
-    """Progress, laps, pit service and clocks for one step. Returns (race, events)."""
+    """Progress, laps, pit service and clocks for one step. Returns (race, events). service_time: what a stop
+    served this step adds to the lane loss (refuelling and the tyre change, per car)."""
     dt = params.dt
     half_width = track.half_width[0]
     # Progress: only what one step could have covered counts (see module docstring).
@@ -127,7 +136,7 @@ def advance(
     in_pit = in_section(track, s_new, track.pit_start, track.pit_end)
     in_pit_lane = in_pit & (box_pending | race.in_pit_lane) & active
     served = crossed(track, race.progress, progress, track.pit_box) & box_pending & in_pit_lane
-    pit_added = jnp.where(served, params.pit_time, 0.0)
+    pit_added = jnp.where(served, params.pit_time + service_time, 0.0)
 
     # Laps, with the crossing time interpolated inside the step.
     lap_count = jnp.floor(progress / track.length).astype(jnp.int32)

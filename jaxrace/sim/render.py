@@ -44,6 +44,9 @@ LINE_WHITE, LINE_BLACK, PIT_WALL_BLUE, PIT_WALL_WHITE, PIT_BOX, OBSTACLE = range
 OWN_CAR, OWN_NOSE, OTHER_CAR, OTHER_NOSE, HUD_BACK, HUD_EMPTY = range(14, 20)
 HUD_FIELDS = ("fuel", "tire", "speed", "steer", "box", "backwards")
 HUD_FILL = tuple(range(20, 20 + len(HUD_FIELDS)))  # fill colour id of each HUD field
+# the tyre bar's fill shows the compound: soft, medium (the tire field's own colour), hard
+TIRE_SOFT, TIRE_HARD = 20 + len(HUD_FIELDS), 21 + len(HUD_FIELDS)
+TIRE_FILL = (TIRE_SOFT, HUD_FILL[HUD_FIELDS.index("tire")], TIRE_HARD)
 PALETTE = np.array(
     [
         (92, 178, 92),  # GRASS_A
@@ -72,6 +75,8 @@ PALETTE = np.array(
         (0, 200, 220),  # steering (from the centre)
         (230, 0, 230),  # box requested
         (255, 30, 30),  # driving backwards
+        (235, 70, 160),  # TIRE_SOFT
+        (235, 235, 255),  # TIRE_HARD
     ],
     dtype=np.uint8,
 )
@@ -91,7 +96,7 @@ PIT_STRIPE = 2.5
 CAR_LENGTH = 4.4
 CAR_WIDTH = 2.2
 NOSE_FRACTION = 0.3  # front part of the car drawn in the nose colour (shows the heading of others)
-CAR_ROW_FRACTION = 0.78  # the car sits this far down the view (CarRacing-like: lower middle)
+CAR_ROW_FRACTION = 0.78  # default: the car sits this far down the view (CarRacing-like: lower middle)
 # Grass beyond the track's bounding box: a car may be up to half_width + off_track_limit (~22 m) from the
 # centreline before it is out, and a view reaches about 0.8 x view_metres from the car.
 TEXTURE_MARGIN = 90.0
@@ -105,6 +110,8 @@ class RenderConfig:
     view_metres: float = 48.0  # width of the view in metres (zoom)
     hud: bool = True  # bottom strip with fuel, tire, speed, steering, box and backwards indicators
     texture_size: int = 1024  # texels per side of the pre-rasterised track map (a power of two)
+    # how far down the view the car sits (0 top, 1 bottom): lower sees further ahead at the same zoom
+    car_row: float = CAR_ROW_FRACTION
 
     def __post_init__(self):
         if not isinstance(self.frame_size, int) or self.frame_size < 16:
@@ -114,6 +121,9 @@ class RenderConfig:
         t = self.texture_size
         if not isinstance(t, int) or t < 64 or t & (t - 1):
             raise ValueError(f"RenderConfig.texture_size must be a power of two >= 64, got {t!r}")
+        if not 0.5 <= self.car_row <= 0.95:
+            raise ValueError(f"RenderConfig.car_row must be in [0.5, 0.95] (share of the view above the car), "
+                             f"got {self.car_row}")
 
     @property
     def hud_rows(self) -> int:
@@ -248,12 +258,13 @@ class HudValues:
     steer: jax.Array  # [-1, 1], left positive
     box: jax.Array  # bool, a stop is requested
     backwards: jax.Array  # bool, facing against the direction of the race
+    compound: jax.Array | None = None  # int index into resources.COMPOUNDS (None: medium, the tire colour)
 
 
 def _camera_axes(cfg: RenderConfig):
     """Forward distance per view row and leftward distance per column from the car, metres (static)."""
     m = cfg.metres_per_pixel
-    car_row = CAR_ROW_FRACTION * cfg.view_rows
+    car_row = cfg.car_row * cfg.view_rows
     car_col = 0.5 * cfg.frame_size
     forward = (car_row - (np.arange(cfg.view_rows) + 0.5)) * m
     left = (car_col - (np.arange(cfg.frame_size) + 0.5)) * m
@@ -315,6 +326,9 @@ def _hud_strip(cfg: RenderConfig, hud: HudValues):
     filled = jnp.where(is_steer, (col >= jnp.minimum(mid, steer_to) - 0.5) & (col <= jnp.maximum(mid, steer_to) + 0.5),
                        col < start + v * span)
     fill_ids = np.asarray(HUD_FILL, np.uint8)[np.maximum(field, 0)]
+    if hud.compound is not None:
+        tire_fill = jnp.asarray(TIRE_FILL, jnp.uint8)[jnp.clip(hud.compound, 0, len(TIRE_FILL) - 1)]
+        fill_ids = jnp.where(field == HUD_FIELDS.index("tire"), tire_fill, fill_ids)
     row = jnp.where(filled, fill_ids, np.uint8(HUD_EMPTY))
     row = jnp.where(field >= 0, row, np.uint8(HUD_BACK))  # (W,)
     inner = np.zeros((cfg.hud_rows, 1), bool)

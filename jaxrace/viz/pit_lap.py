@@ -25,8 +25,7 @@ def write_pit_lap_gif(path: Path, seed: int, laps: int, *, track_cfg, mode, acto
                       pit_net, pit_params, driver_table, pit_obs_dim: int = 3, max_frames: int = 400) -> dict:
     from jaxrace.viz.gif import write_gif
 
-    env = race_eval.race_env(track_cfg, driver_env["frame_size"], driver_env["view_metres"], mode,
-                             steer_grip=driver_env.get("steer_grip", 0.0))
+    env = race_eval.race_env(track_cfg, mode, driver_env)
     params = env.default_params()
     repeat = driver_env["action_repeat"]
     race = hierarchy.make_race(env, ("learned",), laps=laps, repeat=repeat, actor=actor, pit_net=pit_net,

@@ -156,7 +156,8 @@ def test_teacher_on_a_racing_line_labels_a_pool():
 @pytest.mark.parametrize("field, value", [("teacher_sight", 0.0), ("teacher_sight", -5.0),
                                           ("teacher_brake_scale", 0.0), ("random_start", 1.5),
                                           ("view_metres", 0.0), ("steer_grip", -1.0),
-                                          ("crash_cost", -1.0), ("bc_floor", -0.5)])
+                                          ("crash_cost", -1.0), ("bc_floor", -0.5), ("car_row", 0.99),
+                                          ("car_row", 0.3)])
 def test_driver_config_names_the_bad_field(field, value):
     with pytest.raises(ConfigError, match=f"DriverConfig.{field}"):
         train.DriverConfig(**{field: value})

@@ -55,6 +55,23 @@ def test_invalid_render_config_raises():
         EnvConfig(frame_size=-1)
 
 
+def test_a_lower_car_sees_further_ahead_at_the_same_zoom():
+    # the car's row moves, the metres per pixel do not: the view ahead grows by the rows it gained
+    base, low = (render.RenderConfig(64, 110.0, True, TEX, row) for row in (render.CAR_ROW_FRACTION, 0.92))
+    (base_ahead, _), (low_ahead, _) = render._camera_axes(base), render._camera_axes(low)
+    assert low.metres_per_pixel == base.metres_per_pixel
+    np.testing.assert_allclose(low_ahead.max() - base_ahead.max(),
+                               (0.92 - render.CAR_ROW_FRACTION) * base.view_rows * base.metres_per_pixel, rtol=1e-5)
+    assert render.own_car_pixels(low)[:, 0].min() > render.own_car_pixels(base)[:, 0].max()
+    env = RaceEnv(EnvConfig(frame_size=64, view_metres=110.0, texture_size=TEX, car_row=0.92))
+    obs, _ = jax.jit(env.reset)(jax.random.PRNGKey(1), env.default_params())
+    rows, cols = render.own_car_pixels(env.config.render_config).T
+    on_car = np.asarray(obs.frame)[0, rows, cols]  # (P, 3): body or nose colour, drawn where the car is
+    assert np.all((on_car == colour(render.OWN_CAR)).all(-1) | (on_car == colour(render.OWN_NOSE)).all(-1))
+    with pytest.raises(ValueError, match="car_row"):
+        EnvConfig(frame_size=64, car_row=1.0)
+
+
 def test_frames_are_deterministic(one_car):
     env, params, obs, _, _ = one_car
     obs2, _ = jax.jit(env.reset)(jax.random.PRNGKey(1), params)
@@ -103,6 +120,17 @@ def hud_count(env, params, state, render_fn, field):
     frame = np.asarray(render_fn(state, params)[0])
     hud = frame[env.config.render_config.view_rows :]
     return count(hud, render.HUD_FILL[render.HUD_FIELDS.index(field)])
+
+
+def test_hud_tyre_bar_shows_the_compound(one_car):
+    env, params, _, state, render_fn = one_car
+    tire_bar = lambda s: np.asarray(render_fn(s, params)[0])[env.config.render_config.view_rows:]
+    medium = tire_bar(state)  # the default set: the tire colour every earlier driver saw
+    assert count(medium, render.HUD_FILL[render.HUD_FIELDS.index("tire")]) > 0
+    for compound, fill in ((0, render.TIRE_SOFT), (2, render.TIRE_HARD)):
+        fitted = tire_bar(state.replace(res=state.res.replace(compound=jnp.full((1,), compound, jnp.int32))))
+        assert count(fitted, fill) == count(medium, render.HUD_FILL[render.HUD_FIELDS.index("tire")]) > 0
+        assert count(medium, fill) == 0
 
 
 def test_hud_bars_follow_fuel_tire_speed_and_flags(one_car):
