@@ -214,12 +214,16 @@ def limit_profile(ds, kappa, params, grip_scale=1.0, fuel=1.0, smooth=None):
     return v, lap_time
 
 
-def limit_grip(track: Track, params, tire=1.0, resource_mode: str = "physical"):
+def limit_grip(track: Track, params, tire=1.0, resource_mode: str = "physical", compound=resources.MEDIUM,
+               fuel=1.0):
     """Per-point grip multiplier as the env applies it on the road: surface friction x the tyres' grip factor
-    (physical mode; the paper mode's levels have no effect on the car)."""
+    for their level and compound x the load effect of the fuel aboard (physical mode; the paper mode's levels
+    have no effect on the car)."""
     if resource_mode == "paper":
         return track.friction
-    return track.friction * resources.grip_factor(jnp.asarray(tire, jnp.float32), params.resources)
+    mass = params.car.mass + params.resources.fuel_mass * jnp.asarray(fuel, jnp.float32)
+    return (track.friction * resources.grip_factor(jnp.asarray(tire, jnp.float32), params.resources, compound)
+            * resources.load_grip(params.car.mass, mass, params.resources))
 
 
 def _effective_fuel(fuel, resource_mode: str):
@@ -479,7 +483,7 @@ def min_time_offsets(track: Track, params, alpha0, grip_scale=None, fuel=1.0, *,
 def limit_lines(track: Track, params, fuel=1.0, tire=1.0, *, resource_mode: str = "physical",
                 margin: float = MARGIN, substeps: int = SUBSTEPS, min_time_steps: int = MIN_TIME_STEPS):
     """(lap times, offsets): dicts keyed "centreline", "min_curvature", "min_time"."""
-    grip = limit_grip(track, params, tire, resource_mode)
+    grip = limit_grip(track, params, tire, resource_mode, fuel=fuel)
     fuel = _effective_fuel(fuel, resource_mode)
     zero = jnp.zeros(track.num_points)
     alpha_mc = min_curvature_offsets(track, margin)

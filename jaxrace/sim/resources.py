@@ -49,6 +49,11 @@ class ResourceParams:
     compound_grip: tuple = (1.04, 1.0, 0.97)
     compound_wear: tuple = (2.0, 1.0, 0.5)
     compound_cliff_shift: tuple = (0.05, 0.0, -0.05)
+    # Tyre load sensitivity: grip x (empty mass / mass)^load_sensitivity. Friction force grows less than
+    # linearly with load on a real tyre, so a heavy car corners and brakes slower; without it (0, the default)
+    # grip-limited corners do not care about mass, and a full tank costs a lap only ~0.1 s
+    # (experiments/results/compound_effects.txt).
+    load_sensitivity: float = 0.0
     # the grid: the set every car starts on and the tank level it starts with (a race's strategy sets them)
     start_compound: int = MEDIUM
     start_fuel: float = 1.0
@@ -97,13 +102,18 @@ def grip_factor(tire, params: ResourceParams, compound=MEDIUM):
     return _per_compound(params.compound_grip, compound) * fade
 
 
+def load_grip(car_mass, mass, params: ResourceParams):
+    """The grip multiplier of carrying `mass` (car + fuel) on tyres rated for `car_mass` (load sensitivity)."""
+    return (car_mass / mass) ** params.load_sensitivity
+
+
 def car_effects(res: Resources, mode: str, car_mass, params: ResourceParams):
     """(grip multiplier, total mass, drive enabled) that the resources impose on the car."""
     if mode == "paper":
         ones = jnp.ones_like(res.fuel)
         return ones, car_mass + params.fuel_mass * ones, ones
-    grip = grip_factor(res.tire, params, res.compound)
     mass = car_mass + params.fuel_mass * res.fuel
+    grip = grip_factor(res.tire, params, res.compound) * load_grip(car_mass, mass, params)
     drive = (res.fuel > 0.0).astype(res.fuel.dtype)
     return grip, mass, drive
 

@@ -129,3 +129,26 @@ def test_bad_compound_params_raise_naming_the_field(field, value):
 def test_unknown_compound_name_raises():
     with pytest.raises(ValueError, match="unknown tyre compound 'wet'"):
         resources.compound_index("wet")
+
+
+def test_load_sensitivity_makes_a_full_tank_slower_at_the_limit():
+    from jaxrace.sim import reference
+
+    track = jax.jit(ENV.reset)(KEY, PARAMS)[1].track
+    alpha = jnp.zeros(track.num_points)
+
+    def lap(params, fuel):
+        grip = reference.limit_grip(track, params, 1.0, fuel=fuel)
+        return float(reference.line_lap_time(track, alpha, params, grip, fuel))
+
+    loaded = with_resources(PARAMS, load_sensitivity=1.0)
+    assert lap(PARAMS, 1.0) / lap(PARAMS, 0.0) < 1.01  # no sensitivity: grip-limited corners ignore the mass
+    assert lap(loaded, 1.0) / lap(loaded, 0.0) > 1.03
+    np.testing.assert_allclose(lap(loaded, 0.0), lap(PARAMS, 0.0), rtol=1e-6)  # an empty car: no change
+    # the env applies the same factor: a loaded car brakes later than the same car empty
+    grip = lambda params, fuel: float(resources.car_effects(
+        resources.init_resources(KEY, 1, params.resources, fuel=fuel), "physical", params.car.mass,
+        params.resources)[0][0])
+    np.testing.assert_allclose(grip(loaded, 1.0), PARAMS.car.mass / (PARAMS.car.mass + PARAMS.resources.fuel_mass),
+                               rtol=1e-6)
+    assert grip(PARAMS, 1.0) == 1.0
