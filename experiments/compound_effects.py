@@ -103,9 +103,10 @@ def main(argv=None):
     table = limits(seeds, args.load_sensitivity)
     medium = next(r for r in rows if r["compound"] == "medium" and r["fuel"] == 1.0)
     print(f"compound_effects: the scripted expert, {len(seeds)} held-out tracks ({args.seeds}) x {args.laps} laps "
-          f"from the grid, physical mode, load sensitivity {args.load_sensitivity:g}; flying laps = laps 2..{args.laps}")
-    print(f"{'compound':8} {'start fuel':>10} {'flying lap':>11} {'vs medium':>10} {'tyre/lap':>9} {'laps to cliff':>13} "
-          f"{'fuel/lap':>9} finished")
+          f"from the grid, physical mode, load sensitivity {args.load_sensitivity:g}; flying laps = laps "
+          f"2..{args.laps}")
+    print(f"{'compound':8} {'start fuel':>10} {'flying lap':>11} {'vs medium':>10} {'tyre/lap':>9} "
+          f"{'laps to cliff':>13} {'fuel/lap':>9} finished")
     p = resources.ResourceParams()
     for r in rows:
         c = resources.compound_index(r["compound"])
@@ -122,7 +123,7 @@ def main(argv=None):
     print(f"\nthe limit (min-curvature line, FB profile), mean over the tracks; vs fresh mediums on a full tank, "
           f"{ref:.2f} s:")
     print(f"{'compound':8} {'tyre level':>10} " + " ".join(f"{'fuel ' + format(f, '.1f'):>14}" for f in LIMIT_FUELS))
-    for (name, tire, fuel), t in table.items():
+    for name, tire, fuel in table:
         if fuel == LIMIT_FUELS[0]:
             cells = [table[(name, tire, f)] for f in LIMIT_FUELS]
             print(f"{name:8} {tire:>10.3f} " + " ".join(f"{c:>7.2f}s {c - ref:>+5.2f}" for c in cells))

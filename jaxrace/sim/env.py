@@ -121,7 +121,8 @@ _POSITIVE = {
 _NON_NEGATIVE = {
     "car": ("drag", "rolling", "grass_grip", "grass_rolling", "steer_grip"),
     "resources": (
-        "fuel_mass", "load_sensitivity", "fuel_per_mj", "idle_burn", "wear_per_mj", "slide_wear", "grip_fade", "cliff_drop",
+        "fuel_mass", "load_sensitivity", "fuel_per_mj", "idle_burn", "wear_per_mj", "slide_wear", "grip_fade",
+        "cliff_drop",
         "paper_fuel_rate_lo", "paper_fuel_rate_hi", "paper_tire_rate_lo", "paper_tire_rate_hi",
     ),
     "race": (
