@@ -85,6 +85,14 @@ def _add_train(sub) -> None:
     pit.add_argument("--table", default="expert",
                      help="lap table: 'expert' (packaged, measured on the full env), 'synthetic', or a JSON "
                      "written by `jaxrace calibrate`")
+    pit.add_argument("--sc-rate", type=float, default=None,
+                     help="stints: chance a safety car starts on each eligible green lap (default: the race's, "
+                     "0.058)")
+    pit.add_argument("--fuel-options", default=None, metavar="F,F,...",
+                     help="stints: the levels a stop may fill the tank to, fractions of a tank in (0, 1] (default "
+                     "0.5,0.625,0.75,0.875,1)")
+    pit.add_argument("--two-compounds", action="store_true",
+                     help="stints: two compounds must be used in the race, or it is disqualified")
     drv = p.add_argument_group("driver")
     drv.add_argument("--imitation-updates", type=non_negative_int, default=None,
                      help="override the preset's imitation (warm-start) updates")
@@ -160,6 +168,9 @@ def _add_race(sub) -> None:
     p.add_argument("--mode", choices=["physical", "paper"], default="physical",
                    help="resource model: physical (wear and burn from driving) or paper (the source paper's "
                    "constant rates)")
+    p.add_argument("--compound", default=None,
+                   help="without --pit: the tyre compound every car starts on, soft, medium or hard (default "
+                   "medium); the limits are timed with its grip")
     p.add_argument("--thresholds", default=",".join(f"{t:.2f}" for t in (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4,
                                                                          0.45, 0.5)),
                    help="fixed thresholds on min(fuel, tire) also raced with the learned driver ('' = none)")

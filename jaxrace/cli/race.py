@@ -40,13 +40,17 @@ def run_race(args) -> dict:
                 raise UsageError(f"{out / 'race.json'} exists (pass --force to replace it)")
         from jaxrace.race.evaluate import race_export_report
 
-        summary, report, track_cfg = race_export_report(driver, seeds, laps=laps)
+        summary, report, track_cfg = race_export_report(driver, seeds, laps=laps,
+                                                        compound=args.compound or "medium")
         if out is not None:
             summary = summary | {"track_map": str(out / "track_map.png")}
             write_driver_files(out, summary, report, track_cfg, seeds[0])
         if not args.json:
             print_summary(summary, laps)
         return summary
+    if args.compound:
+        raise UsageError("--compound belongs to the driver's race alone (without --pit): the strategist of the "
+                         "hierarchical race does not choose compounds yet")
     from jaxrace.cli import race_report
 
     return race_report.run_report(args, driver, export_stem(args.pit, "--pit"), seeds, laps)
@@ -79,7 +83,8 @@ def write_driver_files(out: Path, summary: dict, report, track_cfg, seed: int) -
 
 def print_summary(summary: dict, laps: int) -> None:
     ratio = summary["lap_time_ratio"]
-    print(f"race: {summary['tracks']} held-out tracks x {laps} laps, driver {summary['driver']}", file=sys.stdout)
+    print(f"race: {summary['tracks']} held-out tracks x {laps} laps, driver {summary['driver']}, "
+          f"{summary.get('compound', 'medium')} tyres", file=sys.stdout)
     print(f"  laps completed {100 * summary['completion_rate']:.1f} %  ({summary['crashes']} crashes)")
     mean = summary["mean_lap_time_s"]
     print(f"  mean lap {mean:.2f} s" if mean else "  no lap completed",

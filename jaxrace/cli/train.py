@@ -246,6 +246,9 @@ def _train_pit(args) -> dict:
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
     if args.preset == "stints":
         return _train_stint_pit(args, out_dir)
+    for flag in ("sc_rate", "fuel_options", "two_compounds"):
+        if getattr(args, flag, None):
+            raise UsageError(f"--{flag.replace('_', '-')} belongs to the stint race (--preset stints)")
     from jaxrace.learn.presets import pit_preset
     from jaxrace.pipeline.pit import train_pit
 
@@ -265,14 +268,25 @@ def _train_pit(args) -> dict:
 def _train_stint_pit(args, out_dir: Path) -> dict:
     from jaxrace.learn.presets import stint_pit_preset
     from jaxrace.pipeline.pit_stints import train_stint_pit
+    from jaxrace.sim import stints
+    from jaxrace.sim.stints import StintConfig
 
-    config = stint_pit_preset()
+    race = {}
+    if args.fuel_options is not None:
+        try:
+            race["fuel_options"] = tuple(float(x) for x in args.fuel_options.split(","))
+        except ValueError:
+            raise UsageError(f"--fuel-options must be numbers separated by commas, got {args.fuel_options!r}") from None
+    if args.two_compounds:
+        race["require_two_compounds"] = True
+    config = stint_pit_preset(StintConfig(**race))  # a bad level raises a ConfigError naming the field
+    params = stints.default_params(**({} if args.sc_rate is None else {"sc_rate": args.sc_rate}))
     if args.updates is not None:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
     result = train_stint_pit(out_dir, config, seeds=args.seeds, seed=args.seed, force=args.force,
-                             callbacks=callbacks_for(args, "pit", out_dir))
+                             callbacks=callbacks_for(args, "pit", out_dir), params=params)
     if not args.json:
         t = result["t_total"]
         print(f"pit strategist on the stint race ({result['race_laps']} laps: compounds, fuel load, safety cars; "

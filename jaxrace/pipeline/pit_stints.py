@@ -18,8 +18,10 @@ from jaxrace.sim import stints
 
 
 def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, seeds: int = 8, seed: int = 0,
-                    races: int = 1000, force: bool = False, callbacks=()) -> dict:
+                    races: int = 1000, force: bool = False, callbacks=(), params: stints.StintParams | None = None
+                    ) -> dict:
     """Train, score on `races` sampled races, export the best seed (out_dir None: no export); the report dict.
+    params: the race's traced numbers (default: stints.default_params()).
 
     callbacks: jaxrace.learn.loop's protocol, row = {"update", "t_total"} (the seed-mean greedy T_total on the
     trainer's fixed evaluation races). t_total: mean T_total (s) over the scored races of the learned seeds
@@ -27,7 +29,8 @@ def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, s
     start = time.perf_counter()
     stint = config.stint
     env = stints.StintEnv(stint)
-    params = env.default_params()
+    params = env.default_params() if params is None else params
+    stints.validate(params)
     init, run = pit_train.make_train_parts(config, env=env)
     chunk = _chunk_size(config.num_updates)
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)

@@ -21,7 +21,7 @@ from flax import struct
 from jaxrace.learn.artifacts import load_driver, saved_camera, saved_track_config
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
-from jaxrace.sim import calibrate, expert, reference
+from jaxrace.sim import calibrate, expert, reference, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.wrappers import ActionRepeat
@@ -120,7 +120,8 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
     fuel = 1.0 - (1.0 - state.res.fuel[0]) * used
     tire = 1.0 - (1.0 - state.res.tire[0]) * used
     limits, offsets = reference.limit_lines(track, params, fuel=fuel, tire=tire,
-                                            resource_mode=env.config.resource_mode)
+                                            resource_mode=env.config.resource_mode,
+                                            compound=params.resources.start_compound)
     return RaceReport(
         laps_done=race.laps_done[0],
         distance=race.progress[0],
@@ -196,19 +197,22 @@ def _flying(lap_times):
     return flying, (float(lap_times[flying].mean()) if flying.any() else None)
 
 
-def race_export(stem, seeds: list[int], laps: int = 3) -> dict:
-    """A driver export raced alone on held-out tracks of the kind it trained on; the summary of `summarise`."""
-    return race_export_report(stem, seeds, laps)[0]
+def race_export(stem, seeds: list[int], laps: int = 3, compound: str = "medium") -> dict:
+    """A driver export raced alone on held-out tracks of the kind it trained on, on fresh tyres of `compound`
+    (the expert and the limits too); the summary of `summarise`."""
+    return race_export_report(stem, seeds, laps, compound)[0]
 
 
-def race_export_report(stem, seeds: list[int], laps: int = 3):
+def race_export_report(stem, seeds: list[int], laps: int = 3, compound: str = "medium"):
     """(summary, RaceReport on the host with a leading track axis, the TrackConfig raced): race_export with the
     paths (for the track map)."""
+    fitted = resources.compound_index(compound)  # first: a bad name fails before any loading or compiling
     actor, params, meta = load_driver(Path(stem))
     env_meta = meta["env"]
     track_cfg = saved_track_config(meta)
     env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, **saved_camera(meta)))
     env_params = env.default_params()
+    env_params = env_params.replace(resources=dataclasses.replace(env_params.resources, start_compound=fitted))
     repeat = env_meta["action_repeat"]
     # generous: 3x the limit-pace decisions for the race, so a slow but clean driver is not cut off
     max_decisions = int(laps * 3 * 60.0 / (env_params.race.dt * repeat))
@@ -222,5 +226,5 @@ def race_export_report(stem, seeds: list[int], laps: int = 3):
     # persistent-cache entry) serves every driver of the same architecture
     report = jax.device_get(jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds)))
     summary = summarise(report, laps) | {"seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else seeds,
-                                         "driver": str(stem) + ".npz"}
+                                         "driver": str(stem) + ".npz", "compound": compound}
     return summary, report, track_cfg

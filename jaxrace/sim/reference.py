@@ -481,9 +481,10 @@ def min_time_offsets(track: Track, params, alpha0, grip_scale=None, fuel=1.0, *,
 
 
 def limit_lines(track: Track, params, fuel=1.0, tire=1.0, *, resource_mode: str = "physical",
-                margin: float = MARGIN, substeps: int = SUBSTEPS, min_time_steps: int = MIN_TIME_STEPS):
+                margin: float = MARGIN, substeps: int = SUBSTEPS, min_time_steps: int = MIN_TIME_STEPS,
+                compound=resources.MEDIUM):
     """(lap times, offsets): dicts keyed "centreline", "min_curvature", "min_time"."""
-    grip = limit_grip(track, params, tire, resource_mode, fuel=fuel)
+    grip = limit_grip(track, params, tire, resource_mode, compound=compound, fuel=fuel)
     fuel = _effective_fuel(fuel, resource_mode)
     zero = jnp.zeros(track.num_points)
     alpha_mc = min_curvature_offsets(track, margin)

@@ -20,15 +20,17 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxrace.errors import ConfigError
+
 MODES = ("physical", "paper")
 COMPOUNDS = ("soft", "medium", "hard")
 MEDIUM = COMPOUNDS.index("medium")
 
 
 def compound_index(name: str) -> int:
-    """Index of a compound name in COMPOUNDS (ValueError naming the choices otherwise)."""
+    """Index of a compound name in COMPOUNDS (a ConfigError naming the choices otherwise)."""
     if name not in COMPOUNDS:
-        raise ValueError(f"unknown tyre compound {name!r}: expected one of {COMPOUNDS}")
+        raise ConfigError(f"unknown tyre compound {name!r}: expected one of {COMPOUNDS}")
     return COMPOUNDS.index(name)
 
 

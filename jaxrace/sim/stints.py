@@ -51,18 +51,11 @@ import numpy as np
 from flax import struct
 
 from jaxrace.errors import ConfigError
+from jaxrace.sim.resources import COMPOUNDS, compound_index  # noqa: F401 (compound_index: part of this API)
 
-COMPOUNDS = ("soft", "medium", "hard")
 STAY_OUT = 0
 MEDIUM = 1  # the grid's default set (action 0 on the grid: medium, full tank)
 SC_SHARE = 0.5  # fuel and wear of a SC lap relative to a green lap's: half keeps the state on the lattice
-
-
-def compound_index(name: str) -> int:
-    """Index of a compound name in COMPOUNDS."""
-    if name not in COMPOUNDS:
-        raise ConfigError(f"unknown compound {name!r}: expected one of {COMPOUNDS}")
-    return COMPOUNDS.index(name)
 
 
 # ---------------------------------------------------------------------------------------------- config

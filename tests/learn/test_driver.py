@@ -107,6 +107,19 @@ def test_race_reports_the_fields(tiny_run, tmp_path, capsys):
     assert cli.main(["race", "--driver", str(tiny_run / "driver.npz"), "--seed", "1000", "--out", str(out)]) == 2
 
 
+def test_race_on_another_compound(tiny_run, capsys):
+    args = ["race", "--driver", str(tiny_run / "driver.npz"), "--seed", "1000", "--laps", "1", "--json"]
+    reports = {}
+    for compound in ("soft", "hard"):
+        assert cli.main(args + ["--compound", compound]) == 0
+        reports[compound] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert reports[compound]["compound"] == compound
+    # the limit is timed with each compound's grip: softs are faster at the limit
+    assert reports["soft"]["limit_lap_time_s"] < reports["hard"]["limit_lap_time_s"]
+    assert cli.main(args + ["--compound", "wet"]) == 2
+    assert "unknown tyre compound 'wet'" in capsys.readouterr().err
+
+
 def test_race_rejects_bad_input(tmp_path, capsys):
     assert cli.main(["race", "--driver", str(tmp_path / "none.npz")]) == 2
     for bad in ("5-3", "x", "-2"):

@@ -64,3 +64,22 @@ def test_a_stint_strategist_export_is_refused_by_the_full_env_race(trained):
 
     with pytest.raises(ExportError, match="stint race"):
         artifacts.load_pit(trained[0] / "pit")
+
+
+@pytest.mark.parametrize("flags, field", [(["--sc-rate", "-0.1"], "sc_rate"),
+                                          (["--fuel-options", "0.5,1.5"], "fuel_options"),
+                                          (["--fuel-options", "0,1"], "fuel_options"),
+                                          (["--fuel-options", "half,1"], "--fuel-options")])
+def test_bad_stint_race_input_exits_2_naming_the_field(tmp_path, capsys, flags, field):
+    from jaxrace import cli
+
+    assert cli.main(["train", "pit", "--preset", "stints", "--out", str(tmp_path), *flags]) == 2
+    assert field in capsys.readouterr().err
+    assert not (tmp_path / "pit.npz").exists()
+
+
+def test_stint_race_flags_need_the_stint_preset(tmp_path, capsys):
+    from jaxrace import cli
+
+    assert cli.main(["train", "pit", "--out", str(tmp_path), "--sc-rate", "0.1"]) == 2
+    assert "--preset stints" in capsys.readouterr().err
