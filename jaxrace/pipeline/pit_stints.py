@@ -18,10 +18,11 @@ from jaxrace.sim import stints
 
 
 def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, seeds: int = 8, seed: int = 0,
-                    races: int = 1000, force: bool = False, callbacks=(), params: stints.StintParams | None = None
-                    ) -> dict:
+                    races: int = 1000, force: bool = False, callbacks=(), params: stints.StintParams | None = None,
+                    devices: int = 1) -> dict:
     """Train, score on `races` sampled races, export the best seed (out_dir None: no export); the report dict.
-    params: the race's traced numbers (default: stints.default_params()).
+    params: the race's traced numbers (default: stints.default_params()). devices: CPU host devices to split
+    the seeds over (each trains its own seeds, nothing is exchanged; the result is the same on any count).
 
     callbacks: jaxrace.learn.loop's protocol, row = {"update", "t_total"} (the seed-mean greedy T_total on the
     trainer's fixed evaluation races). t_total: mean T_total (s) over the scored races of the learned seeds
@@ -37,6 +38,8 @@ def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, s
     init_seeds = jax.jit(jax.vmap(init, in_axes=(0, None)))
     run_chunk = jax.jit(jax.vmap(lambda runner: run(runner, chunk)))
     runner = init_seeds(keys, params)
+    if devices > 1:
+        runner = jax.device_put(runner, _seed_sharding(devices, seeds))
     run_chunk = run_chunk.lower(runner).compile()
     compile_s = time.perf_counter() - start
 
@@ -68,7 +71,7 @@ def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, s
         "open_loop_plan": ref["open_loop_plan"],
         "best_seed_index": best,
         "learning_curve_t_total": np.concatenate(curve).tolist(),
-        "compile_s": compile_s, "train_s": train_s, "env_steps": config.total_steps * seeds,
+        "compile_s": compile_s, "train_s": train_s, "devices": devices, "env_steps": config.total_steps * seeds,
         "steps_per_s": config.total_steps * seeds / train_s,
     }
     if out_dir is not None:
@@ -80,3 +83,19 @@ def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, s
         report["out"] = {"params": str(npz), "metadata": str(meta)}
     report["wall_s"] = time.perf_counter() - start
     return report
+
+
+def _seed_sharding(devices: int, seeds: int):
+    """The runner's leading (seed) axis split over `devices` CPU host devices."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    from jaxrace.errors import ConfigError
+    from jaxrace.learn.pit import env_mesh
+
+    if seeds % devices:
+        raise ConfigError(f"{seeds} seeds do not split over {devices} devices")
+    try:
+        mesh = env_mesh(devices)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    return NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))

@@ -29,7 +29,7 @@ from flax import struct
 from jaxrace.sim import contact, render, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.car import CarParams, CarState, init_car, step_car
-from jaxrace.sim.race import RaceParams, RaceState, advance, init_race, positions
+from jaxrace.sim.race import RaceParams, RaceState, advance, draw_safety_car, init_race, positions, safety_car_out
 from jaxrace.sim.resources import ResourceParams, Resources
 from jaxrace.sim.track import Track, TrackConfig
 
@@ -116,7 +116,7 @@ class Observation:
 _POSITIVE = {
     "car": ("wheelbase", "max_steer", "mass", "max_power", "max_drive_force", "max_brake_force", "mu", "top_speed"),
     "resources": ("cliff_width",),
-    "race": ("dt", "pit_speed"),
+    "race": ("dt", "pit_speed", "sc_delta_speed"),
 }
 _NON_NEGATIVE = {
     "car": ("drag", "rolling", "grass_grip", "grass_rolling", "steer_grip"),
@@ -178,6 +178,15 @@ def validate_params(params: EnvParams) -> EnvParams:
     v, at = value("resources", "compound_cliff_shift"), value("resources", "cliff_at")
     if v is not None and at is not None and not bool(np.all((at + v >= 0) & (at + v <= 1))):
         raise ValueError(f"EnvParams.resources.cliff_at + compound_cliff_shift must be in [0, 1], got {at + v!r}")
+    v = value("race", "sc_rate")
+    if v is not None and not bool(np.all((v >= 0) & (v <= 1))):
+        raise ValueError(f"EnvParams.race.sc_rate must be a probability in [0, 1], got {v!r}")
+    v = value("race", "sc_stop_share")
+    if v is not None and not bool(np.all((v >= 0) & (v <= 1))):
+        raise ValueError(f"EnvParams.race.sc_stop_share must be in [0, 1], got {v!r}")
+    lo, hi = value("race", "sc_min_laps"), value("race", "sc_max_laps")
+    if lo is not None and hi is not None and not bool(np.all((lo >= 1) & (hi >= lo))):
+        raise ValueError(f"EnvParams.race.sc_min_laps must be >= 1 and sc_max_laps >= it, got {lo!r}, {hi!r}")
     v = value("resources", "start_fuel")
     if v is not None and not bool(np.all((v > 0) & (v <= 1))):
         raise ValueError(f"EnvParams.resources.start_fuel must be in (0, 1], got {v!r}")
@@ -263,7 +272,9 @@ class RaceEnv:
         xy = xy_line + side[:, None] * normal
         car = init_car(xy[:, 0], xy[:, 1], heading)
         s, lateral, index, seg_heading = jax.vmap(tracks.project, (None, 0))(track, xy)
-        race = init_race(-behind, s, lateral, _wrap(heading - seg_heading), index)
+        # the safety car's own key, folded off: the resources draw from `key` exactly as before it existed
+        sc = draw_safety_car(jax.random.fold_in(key, 0x5AFE), params.race)
+        race = init_race(-behind, s, lateral, _wrap(heading - seg_heading), index, sc)
         texture = None
         if self.config.frame_size and (track_id is None or params.textures is None):
             texture = render.build_texture(track, self.config.track, self.config.render_config)
@@ -393,6 +404,8 @@ class RaceEnv:
             "compound": res.compound,
             "pit_stops": race.pit_stops,
             "stop_time": ev["pit_added"],
+            "safety_car": safety_car_out(race),
+            "sc_violation_s": race.sc_violation_s,
             "pit_served": ev["pit_served"],
             "box_pending": race.box_pending,
             "decision_point": ev["decision_point"],
@@ -465,6 +478,7 @@ class RaceEnv:
             box=race.box_pending,
             backwards=jnp.cos(race.heading_error) < 0.0,
             compound=res.compound,
+            safety_car=safety_car_out(race),
         )
         xy = jnp.stack([car.x, car.y], axis=-1)
         if state.texture is not None:

@@ -16,6 +16,7 @@ from flax import struct
 from jaxrace.sim import reference, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.car import GRAVITY, wheel_angle_limit
+from jaxrace.sim.race import safety_car_out
 
 
 @struct.dataclass
@@ -121,6 +122,7 @@ def expert_action(state, params, profile, box=None, pace: float = 1.0, resource_
     i_ahead = (jnp.floor(jnp.mod(race.s + 0.25 * v + 2.0, track.length) / track.length * n).astype(jnp.int32)) % n
     v_target = speed[i_ahead] * jnp.sqrt(grip) * pace
     v_target = jnp.where(slow_for_pit, jnp.minimum(v_target, params.race.pit_speed), v_target)
+    v_target = jnp.where(safety_car_out(race), jnp.minimum(v_target, params.race.sc_delta_speed - 1.0), v_target)
     err = v_target - v
     throttle = jnp.clip(err / pedal_band, 0.0, 1.0)
     brake = jnp.clip(-err / (1.5 * pedal_band), 0.0, 1.0)

@@ -40,6 +40,16 @@ class RaceParams:
     time_cost: float = 0.1  # per second of race clock (pit time included)
     off_track_cost: float = 1.0  # per second on the grass
     crash_cost: float = 20.0  # once, when leaving the track for good
+    # Safety car: at most one per race. It comes out at the line of a lap drawn at reset (each lap from the
+    # second to the second-to-last, with probability sc_rate, the first one that comes up) and stays for a
+    # whole number of laps drawn from [sc_min_laps, sc_max_laps]. Under it a car must stay within the delta
+    # speed (the seconds above it are counted), and a stop costs sc_stop_share of its green cost, the field
+    # being slow. sc_rate 0 (the default): no safety car ever.
+    sc_rate: float = 0.0
+    sc_min_laps: int = 2
+    sc_max_laps: int = 3
+    sc_delta_speed: float = 20.0  # m/s
+    sc_stop_share: float = 0.35
 
 
 @struct.dataclass
@@ -63,9 +73,35 @@ class RaceState:
     finish_time: jax.Array  # (C,) s (0 until finished)
     crashed: jax.Array  # (C,) bool: left the track for good
     stalled: jax.Array  # (C,) bool: out of fuel and stopped
+    sc_start: jax.Array  # (C,) int: the safety car is out from this lap's start (the same for every car) ...
+    sc_end: jax.Array  # (C,) int: ... to this one's (NO_SAFETY_CAR for both in a race without one)
+    sc_violation_s: jax.Array  # (C,) s driven above the delta speed under the safety car
 
 
-def init_race(progress, s, lateral, heading_error, index) -> RaceState:
+NO_SAFETY_CAR = 1 << 30
+DELTA_TOLERANCE = 0.5  # m/s above the delta before a second counts as a violation
+DELTA_GRACE = 150.0  # m into the safety car's first lap before the delta applies: room to slow down
+
+
+def draw_safety_car(key, params: RaceParams):
+    """(start lap, end lap) of the race's safety car (NO_SAFETY_CAR for both when none comes out)."""
+    k_start, k_length = jax.random.split(key)
+    rate = jnp.asarray(params.sc_rate, jnp.float32)
+    u = jax.random.uniform(k_start, (), minval=1e-7, maxval=1.0)
+    # the first of the laps 1, 2, ... whose coin comes up: a geometric draw
+    first = 1 + jnp.floor(jnp.log(u) / jnp.log1p(-jnp.minimum(rate, 1.0 - 1e-6)))
+    comes = (rate > 0) & (first <= params.num_laps - 2)
+    start = jnp.where(comes, first, NO_SAFETY_CAR).astype(jnp.int32)
+    length = jax.random.randint(k_length, (), params.sc_min_laps, params.sc_max_laps + 1)
+    return start, jnp.where(comes, start + length, NO_SAFETY_CAR).astype(jnp.int32)
+
+
+def safety_car_out(race: RaceState):
+    """(C,) bool: the safety car is out for this car's current lap."""
+    return (race.laps_done >= race.sc_start) & (race.laps_done < race.sc_end)
+
+
+def init_race(progress, s, lateral, heading_error, index, sc=(NO_SAFETY_CAR, NO_SAFETY_CAR)) -> RaceState:
     zeros = jnp.zeros_like(progress)
     izeros = jnp.zeros(progress.shape, jnp.int32)
     false = jnp.zeros(progress.shape, bool)
@@ -89,6 +125,9 @@ def init_race(progress, s, lateral, heading_error, index) -> RaceState:
         finish_time=zeros,
         crashed=false,
         stalled=false,
+        sc_start=jnp.broadcast_to(jnp.asarray(sc[0], jnp.int32), progress.shape),
+        sc_end=jnp.broadcast_to(jnp.asarray(sc[1], jnp.int32), progress.shape),
+        sc_violation_s=zeros,
     )
 
 
@@ -136,7 +175,9 @@ def advance(
     in_pit = in_section(track, s_new, track.pit_start, track.pit_end)
     in_pit_lane = in_pit & (box_pending | race.in_pit_lane) & active
     served = crossed(track, race.progress, progress, track.pit_box) & box_pending & in_pit_lane
-    pit_added = jnp.where(served, params.pit_time + service_time, 0.0)
+    # under the safety car the field is slow: a stop loses only a share of what it loses on a green lap
+    stop_share = jnp.where(safety_car_out(race), params.sc_stop_share, 1.0)
+    pit_added = jnp.where(served, (params.pit_time + service_time) * stop_share, 0.0)
 
     # Laps, with the crossing time interpolated inside the step.
     lap_count = jnp.floor(progress / track.length).astype(jnp.int32)
@@ -157,6 +198,10 @@ def advance(
     stalled_now = fuel_empty & (speed_after < params.stall_speed) & active & ~finished_now
 
     decision = crossed(track, race.progress, progress, track.pit_start - params.decision_distance) & active
+    into_lap = progress - laps_done.astype(progress.dtype) * track.length
+    settled = (laps_done > race.sc_start) | (into_lap > DELTA_GRACE)
+    over_delta = (safety_car_out(race) & settled & active
+                  & (speed_after > params.sc_delta_speed + DELTA_TOLERANCE))
     new_race = race.replace(
         progress=progress,
         s=s_new,
@@ -175,6 +220,7 @@ def advance(
         finish_time=jnp.where(finished_now, cross_time, race.finish_time),
         crashed=race.crashed | crashed_now,
         stalled=race.stalled | stalled_now,
+        sc_violation_s=race.sc_violation_s + jnp.where(over_delta, dt, 0.0),
     )
     events = dict(
         progress_delta=jnp.where(legit, delta, 0.0),

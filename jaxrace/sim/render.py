@@ -47,6 +47,7 @@ HUD_FILL = tuple(range(20, 20 + len(HUD_FIELDS)))  # fill colour id of each HUD 
 # the tyre bar's fill shows the compound: soft, medium (the tire field's own colour), hard
 TIRE_SOFT, TIRE_HARD = 20 + len(HUD_FIELDS), 21 + len(HUD_FIELDS)
 TIRE_FILL = (TIRE_SOFT, HUD_FILL[HUD_FIELDS.index("tire")], TIRE_HARD)
+SAFETY_CAR = 22 + len(HUD_FIELDS)  # the HUD's safety-car flag
 PALETTE = np.array(
     [
         (92, 178, 92),  # GRASS_A
@@ -77,6 +78,7 @@ PALETTE = np.array(
         (255, 30, 30),  # driving backwards
         (235, 70, 160),  # TIRE_SOFT
         (235, 235, 255),  # TIRE_HARD
+        (255, 210, 0),  # SAFETY_CAR
     ],
     dtype=np.uint8,
 )
@@ -259,6 +261,7 @@ class HudValues:
     box: jax.Array  # bool, a stop is requested
     backwards: jax.Array  # bool, facing against the direction of the race
     compound: jax.Array | None = None  # int index into resources.COMPOUNDS (None: medium, the tire colour)
+    safety_car: jax.Array | None = None  # bool: the strip's top row turns yellow (None: never)
 
 
 def _camera_axes(cfg: RenderConfig):
@@ -333,7 +336,12 @@ def _hud_strip(cfg: RenderConfig, hud: HudValues):
     row = jnp.where(field >= 0, row, np.uint8(HUD_BACK))  # (W,)
     inner = np.zeros((cfg.hud_rows, 1), bool)
     inner[1:-1] = True  # one dark row above and below the bars
-    return jnp.where(inner, row[None], np.uint8(HUD_BACK)).astype(jnp.uint8)
+    strip = jnp.where(inner, row[None], np.uint8(HUD_BACK)).astype(jnp.uint8)
+    if hud.safety_car is not None:  # the top row, dark in a green race, is the safety-car flag
+        top = np.zeros((cfg.hud_rows, 1), bool)
+        top[0] = True
+        strip = jnp.where(top & hud.safety_car, np.uint8(SAFETY_CAR), strip)
+    return strip
 
 
 def _view(ids_flat, base, origin, pose, others, cfg: RenderConfig, texel: float):
