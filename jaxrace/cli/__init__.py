@@ -136,7 +136,8 @@ def _add_train(sub) -> None:
                      help="driver, all, joint: continue the run in --out from its resume.npz (same flags), e.g. after "
                      "Ctrl-C or a crash")
     drv.add_argument("--devices", type=positive_int, default=1,
-                     help="driver, joint: CPU host devices to shard the env batch over (1 measured faster on 2 "
+                     help="pit --preset stints: CPU host devices to split the seeds over (2 is 1.5x faster on 2 "
+                     "cores); driver, joint: CPU host devices to shard the env batch over (1 measured faster on 2 "
                      "cores, bench_train.py)")
     drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
     drv.add_argument("--reuse-driver", action="store_true",
@@ -280,7 +281,7 @@ def main(argv=None) -> int:
     _enable_compile_cache()
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command == "sweep" or getattr(args, "layer", None) in ("driver", "all"):
+    if args.command == "sweep" or getattr(args, "layer", None) in ("driver", "all", "pit"):
         _request_host_devices(args.devices)
     if args.version:
         from jaxrace import __version__

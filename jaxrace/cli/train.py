@@ -286,7 +286,8 @@ def _train_stint_pit(args, out_dir: Path) -> dict:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
     result = train_stint_pit(out_dir, config, seeds=args.seeds, seed=args.seed, force=args.force,
-                             callbacks=callbacks_for(args, "pit", out_dir), params=params)
+                             callbacks=callbacks_for(args, "pit", out_dir), params=params,
+                             devices=getattr(args, "devices", 1))
     if not args.json:
         t = result["t_total"]
         print(f"pit strategist on the stint race ({result['race_laps']} laps: compounds, fuel load, safety cars; "
@@ -298,8 +299,8 @@ def _train_stint_pit(args, out_dir: Path) -> dict:
               f"{100 * result['worst_seed_gap_to_expectimax']:.2f} %), {100 * result['lead_over_best_fixed_rule']:.2f}"
               f" % ahead of the best fixed rule, {100 * result['lead_over_open_loop_plan']:.2f} % of the best "
               f"open-loop plan")
-        print(f"  train {result['train_s']:.1f} s + compile {result['compile_s']:.1f} s, "
-              f"{result['steps_per_s']:,.0f} env steps/s; saved {result['out']['params']}")
+        print(f"  train {result['train_s']:.1f} s + compile {result['compile_s']:.1f} s on {result['devices']} "
+              f"device(s), {result['steps_per_s']:,.0f} env steps/s; saved {result['out']['params']}")
     return result
 
 

@@ -83,3 +83,30 @@ def test_stint_race_flags_need_the_stint_preset(tmp_path, capsys):
 
     assert cli.main(["train", "pit", "--out", str(tmp_path), "--sc-rate", "0.1"]) == 2
     assert "--preset stints" in capsys.readouterr().err
+
+
+SEEDS_SPLIT_CHILD = """
+import dataclasses, json
+from jaxrace.learn.presets import stint_pit_preset
+from jaxrace.pipeline.pit_stints import train_stint_pit
+from jaxrace.sim import stints
+race = stints.StintConfig(race_laps=8, tank_laps=5, fuel_options=(0.5, 1.0), sc_length=(2, 2), eval_races=64)
+config = dataclasses.replace(stint_pit_preset(race), num_envs=128, num_updates=6)
+out = {d: train_stint_pit(None, config, seeds=4, races=100, devices=d)["learned_per_seed"] for d in (1, 2)}
+print(json.dumps(out))
+"""
+
+
+def test_the_seeds_split_over_two_devices_train_what_one_device_trains():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run([sys.executable, "-c", SEEDS_SPLIT_CHILD], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    np.testing.assert_allclose(result["1"], result["2"], rtol=1e-5)
+    with pytest.raises(Exception, match="do not split"):
+        train_stint_pit(None, short_config(1), seeds=3, races=10, devices=2)
