@@ -22,22 +22,31 @@ def with_resources(params, **fields):
     return params.replace(resources=dataclasses.replace(params.resources, **fields))
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "box_from", "service"))
-def drive_expert(params, steps, box_from=-1, service=None):
-    """The scripted expert from the grid; a stop asked for from step `box_from` with `service` = (compound,
-    fuel_to) as the action's extra columns (None: a 4-column action)."""
+STEPS = 2600  # one length for every run here: a single compile per action width
+
+
+@functools.partial(jax.jit, static_argnames=("explicit",))
+def _drive(params, box_from, service, explicit):
     _, state = ENV.reset(KEY, params)
     profile = expert.speed_profile(state.track, params)
 
     def body(state, t):
         box = jnp.where((box_from >= 0) & (t >= box_from), 1.0, 0.0)
         action = expert.expert_action(state, params, profile, box=box)
-        if service is not None:
-            action = jnp.concatenate([action, jnp.broadcast_to(jnp.asarray(service, jnp.float32), (1, 2))], -1)
+        if explicit:
+            action = jnp.concatenate([action, jnp.broadcast_to(service, (1, 2))], -1)
         _, state, _, _, info = ENV.step(KEY, state, action, params)
         return state, info
 
-    return jax.lax.scan(body, state, jnp.arange(steps))
+    return jax.lax.scan(body, state, jnp.arange(STEPS))
+
+
+def drive_expert(params, steps, box_from=-1, service=None):
+    """The scripted expert from the grid for `steps` (<= STEPS); a stop asked for from step `box_from` with
+    `service` = (compound, fuel_to) as the action's extra columns (None: a 4-column action)."""
+    final, info = _drive(params, jnp.asarray(box_from), jnp.asarray((0.0, 0.0) if service is None else service,
+                                                                     jnp.float32), service is not None)
+    return final, jax.tree_util.tree_map(lambda x: x[:steps], info)
 
 
 def test_fresh_grip_and_cliff_follow_the_compound():
@@ -51,9 +60,8 @@ def test_fresh_grip_and_cliff_follow_the_compound():
     assert soft < hard - 0.15
 
 
-def _braking_distance(compound):
-    """Metres from 40 m/s to a stop, braking hard on a straight line (the friction circle's limit)."""
-    params = with_resources(PARAMS, start_compound=compound)
+@jax.jit
+def _brake(params):
     _, state = ENV.reset(KEY, params)
     state = state.replace(car=state.car.replace(speed=jnp.full(1, 40.0)))
 
@@ -61,9 +69,15 @@ def _braking_distance(compound):
         _, new, _, _, _ = ENV.step(KEY, state, jnp.array([[0.0, 0.0, 1.0, 0.0]]), params)
         return new, jnp.hypot(new.car.x - state.car.x, new.car.y - state.car.y)[0]
 
-    final, moved = jax.jit(lambda s: jax.lax.scan(body, s, None, 250))(state)
-    assert float(final.car.speed[0]) < 0.1
-    return float(moved.sum())
+    final, moved = jax.lax.scan(body, state, None, 250)
+    return final.car.speed[0], moved.sum()
+
+
+def _braking_distance(compound):
+    """Metres from 40 m/s to a stop, braking hard on a straight line (the friction circle's limit)."""
+    speed, distance = _brake(with_resources(PARAMS, start_compound=compound))
+    assert float(speed) < 0.1
+    return float(distance)
 
 
 def test_compounds_change_the_grip_in_the_friction_model():

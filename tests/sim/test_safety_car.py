@@ -2,7 +2,6 @@
 the cheaper stop under it, the HUD flag; with the default rate 0 there is never one."""
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -47,18 +46,24 @@ def test_the_draw_leaves_every_other_random_number_alone():
     np.testing.assert_array_equal(np.asarray(plain.res.fuel_rate), np.asarray(with_sc.res.fuel_rate))
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "box_from", "obey"))
-def drive_expert(params, state, steps, box_from=-1, obey=True):
+@jax.jit
+def _drive(params, state, box_from, delta_seen):
     profile = expert.speed_profile(state.track, params)
-    blind = with_race(params, sc_delta_speed=1e3)  # an expert that does not see the delta
+    seen = with_race(params, sc_delta_speed=delta_seen)  # the delta the expert drives to (a huge one: blind)
 
     def body(state, t):
         box = jnp.where((box_from >= 0) & (t >= box_from), 1.0, 0.0)
-        action = expert.expert_action(state, params if obey else blind, profile, box=box)
+        action = expert.expert_action(state, seen, profile, box=box)
         _, state, _, _, info = ENV.step(KEY, state, action, params)
         return state, info
 
-    return jax.lax.scan(body, state, jnp.arange(steps))
+    return jax.lax.scan(body, state, jnp.arange(5000))
+
+
+def drive_expert(params, state, box_from=-1, obey=True):
+    """5,000 steps of the scripted expert (one compile for every run here)."""
+    delta = params.race.sc_delta_speed if obey else 1e3
+    return _drive(params, state, jnp.asarray(box_from), jnp.asarray(delta, jnp.float32))
 
 
 def sc_state(params, start=1, end=3):
@@ -70,8 +75,8 @@ def sc_state(params, start=1, end=3):
 
 def test_the_expert_keeps_the_delta_and_a_blind_one_breaks_it():
     params = PARAMS
-    obey = jax.tree_util.tree_map(np.asarray, drive_expert(params, sc_state(params), 5000)[1])
-    blind = jax.tree_util.tree_map(np.asarray, drive_expert(params, sc_state(params), 5000, obey=False)[1])
+    obey = jax.tree_util.tree_map(np.asarray, drive_expert(params, sc_state(params))[1])
+    blind = jax.tree_util.tree_map(np.asarray, drive_expert(params, sc_state(params), obey=False)[1])
     under = obey["safety_car"][:, 0]
     assert under.any() and not under[0]  # out from the line of lap 1, not on the grid
     assert obey["sc_violation_s"][-1, 0] == 0.0  # within the delta (after the room to slow down)
@@ -83,7 +88,7 @@ def test_the_expert_keeps_the_delta_and_a_blind_one_breaks_it():
 def test_a_stop_under_the_safety_car_costs_its_share():
     params = PARAMS
     state = sc_state(params, start=0, end=3)  # out from the start: the first stop is under it
-    info = jax.tree_util.tree_map(np.asarray, drive_expert(params, state, 5000, box_from=100)[1])
+    info = jax.tree_util.tree_map(np.asarray, drive_expert(params, state, box_from=100)[1])
     k = int(np.argmax(info["pit_served"][:, 0]))
     assert info["safety_car"][k, 0]
     np.testing.assert_allclose(info["stop_time"][k, 0], params.race.pit_time * params.race.sc_stop_share, atol=1e-4)
