@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxrace.learn.artifacts import load_driver, saved_track_config
+from jaxrace.learn.artifacts import load_driver, saved_camera, saved_track_config
 from jaxrace.learn.networks import PitMLP
 from jaxrace.race import evaluate, hierarchy
 from jaxrace.race.hierarchy import PitStrategy
@@ -89,11 +89,7 @@ def lineup(laps: int, driver_table: strategy.LapTable, expert_table: strategy.La
 def race_env(track_cfg, mode: str, driver_env: dict | None = None, cars: int = 1) -> RaceEnv:
     """The race's env: with the frames, steering and camera a driver export records (driver_env, its
     metadata's "env"; fields it predates take their old defaults), or without frames for the expert."""
-    camera = {}
-    if driver_env is not None:
-        camera = {"frame_size": driver_env["frame_size"], "view_metres": driver_env["view_metres"],
-                  "steer_grip": driver_env.get("steer_grip", 0.0),
-                  "car_row": driver_env.get("car_row", render.CAR_ROW_FRACTION)}
+    camera = {} if driver_env is None else saved_camera({"env": driver_env})
     return RaceEnv(EnvConfig(num_cars=cars, track=track_cfg, resource_mode=mode, **camera))
 
 

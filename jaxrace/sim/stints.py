@@ -51,7 +51,7 @@ import numpy as np
 from flax import struct
 
 from jaxrace.errors import ConfigError
-from jaxrace.sim.resources import COMPOUNDS, compound_index  # noqa: F401 (compound_index: part of this API)
+from jaxrace.sim.resources import COMPOUNDS, compound_index
 
 STAY_OUT = 0
 MEDIUM = 1  # the grid's default set (action 0 on the grid: medium, full tank)
