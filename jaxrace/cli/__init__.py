@@ -116,13 +116,13 @@ def _add_train(sub) -> None:
                      "slow within them to the lap's slowest corner (default: the preset's, none)")
     drv.add_argument("--view-metres", type=float, default=None,
                      help="width of the driver's camera view in metres (default: the preset's, 80; racing: 110; "
-                     "the car sits 78 %% of the way down, so it sees ~0.68x this far ahead)")
+                     "it sees about (car row - 0.1) x this far ahead)")
     drv.add_argument("--car-row", type=float, default=None,
-                     help="how far down the view the car sits, in [0.5, 0.95] (default: the preset's, 0.78); lower "
-                     "sees further ahead at the same zoom")
+                     help="how far down the view the car sits, in [0.5, 0.95] (default: the preset's, 0.78; racing: "
+                     "0.92); further down sees further ahead at the same zoom")
     drv.add_argument("--random-start", type=float, default=None,
                      help="share of training episodes that start anywhere on the lap at speed, not on the grid "
-                     "(default: the preset's, 0; racing: 0.3)")
+                     "(default: the preset's, 0; racing: 0.5)")
     drv.add_argument("--crash-cost", type=float, default=None,
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
     drv.add_argument("--bc-floor", type=float, default=None,

@@ -1,6 +1,7 @@
 """The lap table the strategist plans over, measured on the full environment.
 
-Flying laps of the scripted expert (or of a driver export) over a (fuel x tire) grid of start levels, averaged
+Flying laps (lap 2 of a race from the grid) of the scripted expert (or of a driver export) over a (fuel x tire)
+grid of start levels, averaged
 over a pool of procedural tracks (jaxrace.sim.calibrate does the measuring). The JSON it writes is what `jaxrace
 train pit --table` reads; the packaged default (jaxrace/data/lap_table_expert.json) was written so.
 """
@@ -70,6 +71,7 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
         "tracks": tracks,
         "lap_length_m": float(grid["lap_length"]),
         "completed_fraction": grid["completed"].tolist(),
+        "lap": "lap 2 of a race from the grid, levels set on the grid and again at the line",
         "pit_loss_source": pit_loss_source,
         "table": strategy.lap_table_to_dict(table),
         "versions": export.versions(),

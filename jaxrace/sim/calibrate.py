@@ -1,8 +1,9 @@
 """Measure flying laps in the full environment: lap time, fuel and tire used, at given start levels.
 
 The strategy layer plans over laps; these measurements are what make its plans transfer to the full race.
-A flying lap starts `run_up` metres before the line at the expert's speed there, with the fuel and tire
-levels set; timing runs from the line to the line, interpolated inside the step, in simulated seconds.
+Lap tables time lap 2 of a race from the grid (out_lap_then_flying_lap), with the fuel and tire levels set;
+flying_lap starts `run_up` metres before the line at the expert's speed there (or on a given line), for
+comparing lines. Timing runs from the line to the line, interpolated inside the step, in simulated seconds.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def expert_policy(params, profile, resource_mode: str = "physical"):
 
 def flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int = 3000, run_up: float = RUN_UP,
                resource_mode: str = "physical", policy=None, repeat: int = 1, placed=None):
-    """One flying lap (car 0). Returns dict of scalars: lap_time, fuel_used, tire_used, completed.
+    """One flying lap (car 0) from a run-up. Returns dict of scalars: lap_time, fuel_used, tire_used, completed.
 
     policy: (act, carry0) with act(state, obs, carry, box) -> (action, carry); default the scripted expert.
     repeat: physics steps per decision (the policy's action repeat); `steps` counts physics steps.
@@ -65,34 +66,90 @@ def flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int 
     """
     state, profile = place_before_line(env, track, params, run_up) if placed is None else placed
     state = with_levels(env, state, params, fuel, tire)
-    act, carry0 = expert_policy(params, profile, resource_mode) if policy is None else policy
+    policy = expert_policy(params, profile, resource_mode) if policy is None else policy
+    trace = _drive(env, params, state, policy, steps, repeat, box_from=-jnp.inf if box else jnp.inf)
+    return _timed_lap(trace, 0.0, track.length)
+
+
+def out_lap_then_flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int = 6000,
+                            resource_mode: str = "physical", policy=None, repeat: int = 1, placed=None):
+    """Lap 2 of a race from the grid (car 0), the way every lap after the first is driven in a race: lap 1 is
+    the out-lap from a standing start, lap 2 is timed. The fuel and tire levels are set on the grid and set
+    again as the car crosses the line into lap 2. Same returns and arguments as flying_lap; `placed`: a
+    (grid state, expert profile) from place_on_grid.
+
+    A run-up launched mid-lap puts the car on the centreline at the planned speed with no history: a driver
+    whose line or braking differs from that plan (a racing-line driver, and the expert itself at a hairpin
+    just before the line) goes off before the lap starts. From the grid the car arrives at the line as it
+    does in a race, on its own line and with its own memory of the lap.
+    """
+    state, profile = place_on_grid(env, track, params) if placed is None else placed
+    state = with_levels(env, state, params, fuel, tire)
+    policy = expert_policy(params, profile, resource_mode) if policy is None else policy
+    params = params.replace(race=params.race.replace(num_laps=3))  # the race goes on past the timed lap
+    # a stop is asked for where a race's strategist asks, at the decision point before the pit section
+    decide_at = track.length + track.pit_start - params.race.decision_distance
+    trace = _drive(env, params, state, policy, steps, repeat, box_from=decide_at if box else jnp.inf,
+                   levels_at=(track.length, fuel, tire))
+    return _timed_lap(trace, track.length, 2.0 * track.length)
+
+
+def place_on_grid(env, track, params):
+    """(state, expert profile): the race's grid (car 0 on the line, at rest, fresh tires, a full tank)."""
+    _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
+    return state, expert.speed_profile(track, params)
+
+
+def _drive(env, params, state, policy, steps, repeat, *, box_from, levels_at=None):
+    """Car 0 under `policy` for `steps` physics steps: a stop is requested from progress `box_from` on; with
+    levels_at = (mark, fuel, tire) the levels are set again when the car first reaches progress `mark`.
+    Returns the trace (progress, clock, fuel, tire, stop served) with the start state first."""
+    act, carry0 = policy
     stepper = ActionRepeat(env, repeat)
-    box_flag = 1.0 if box else 0.0
 
     def body(c, _):
         state, carry = c
-        action, carry = act(state, env.observe(state, params), carry, box_flag)
+        box = jnp.where(state.race.progress[0] >= box_from, 1.0, 0.0)
+        action, carry = act(state, env.observe(state, params), carry, box)
+        before = state.race.progress[0]
         _, state, _, _, info = stepper.step(jax.random.PRNGKey(0), state, action, params)
+        if levels_at is not None:
+            mark, fuel, tire = levels_at
+            now = (before < mark) & (state.race.progress[0] >= mark)
+            res = state.res.replace(fuel=jnp.where(now, fuel, state.res.fuel),
+                                    tire=jnp.where(now, tire, state.res.tire))
+            state = state.replace(res=res)
         return (state, carry), (state.race.progress[0], state.race.race_time[0], state.res.fuel[0],
                                 state.res.tire[0], info["pit_served"][0])
 
     init = (state.race.progress[0], state.race.race_time[0], state.res.fuel[0], state.res.tire[0], False)
     _, trace = jax.lax.scan(body, (state, carry0), None, steps // repeat)
-    progress, clock, fuel_t, tire_t, served = (jnp.concatenate([jnp.asarray(a)[None], b]) for a, b in zip(init, trace))
+    return tuple(jnp.concatenate([jnp.asarray(a)[None], b]) for a, b in zip(init, trace))
+
+
+def _timed_lap(trace, start, end):
+    """The lap from progress `start` to `end` of a trace: its time (interpolated inside the step, inf where it
+    was not completed) and the fuel and tire it used (a stop's refill added back)."""
+    progress, clock, fuel_t, tire_t, served = trace
 
     def crossing(mark):
-        k = jnp.argmax(progress >= mark)  # first step at or past the mark
+        k = jnp.maximum(jnp.argmax(progress >= mark), 1)  # first step at or past the mark
         frac = (mark - progress[k - 1]) / jnp.maximum(progress[k] - progress[k - 1], 1e-9)
         return k, clock[k - 1] + frac * (clock[k] - clock[k - 1])
 
-    k0, t0 = crossing(0.0)
-    k1, t1 = crossing(track.length)
-    completed = jnp.any(progress >= track.length)
-    # the resources used in the lap: the refill of a stop is added back
-    refuel = jnp.where(jnp.any(served), 1.0, 0.0)
-    k_stop = jnp.argmax(served)
-    fuel_used = jnp.where(refuel > 0, fuel_t[k0] - fuel_t[k_stop - 1] + 1.0 - fuel_t[k1], fuel_t[k0] - fuel_t[k1])
-    tire_used = jnp.where(refuel > 0, tire_t[k0] - tire_t[k_stop - 1] + 1.0 - tire_t[k1], tire_t[k0] - tire_t[k1])
+    k0, t0 = crossing(start)
+    k1, t1 = crossing(end)
+    completed = jnp.any(progress >= end)
+    # a stop inside the lap: what it refilled is added back
+    step = jnp.arange(served.shape[0])
+    stopped = jnp.any(served & (step > k0) & (step <= k1))
+    k_stop = jnp.argmax(served & (step > k0))
+
+    def used(level):
+        refilled = level[k0] - level[k_stop - 1] + level[k_stop] - level[k1]
+        return jnp.where(stopped, refilled, level[k0] - level[k1])
+
+    fuel_used, tire_used = used(fuel_t), used(tire_t)
     return {
         "lap_time": jnp.where(completed, t1 - t0, jnp.inf),
         "fuel_used": fuel_used,
@@ -109,9 +166,10 @@ def flying_lap(env, params, track, fuel, tire, *, box: bool = False, steps: int 
 BURN_SCALE = 1e-3
 
 
-def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: int = 3000, make_policy=None,
+def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: int = 6000, make_policy=None,
                      repeat: int = 1):
-    """Flying laps over a (fuel x tire) grid, averaged over the tracks of a pool; plus the pit-lane loss.
+    """Flying laps over a (fuel x tire) grid, averaged over the tracks of a pool; plus the pit-lane loss. Each
+    is lap 2 of a race from the grid (out_lap_then_flying_lap).
 
     make_policy: () -> (act, carry0) for flying_lap (default: the scripted expert).
     Returns a dict of arrays: lap_time, fuel_used, tire_used (F, W), pit_loss (s a lap with a stop takes
@@ -124,9 +182,9 @@ def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: in
     )
 
     def one_track(track):
-        placed = place_before_line(env, track, params)  # one track map shared by every grid point
+        placed = place_on_grid(env, track, params)  # one track map shared by every grid point
         policy = None if make_policy is None else make_policy()
-        lap = functools.partial(flying_lap, env, track=track, steps=steps, policy=policy, repeat=repeat,
+        lap = functools.partial(out_lap_then_flying_lap, env, track=track, steps=steps, policy=policy, repeat=repeat,
                                 placed=placed, resource_mode=env.config.resource_mode)
 
         def at(f, w):

@@ -1,4 +1,5 @@
-"""The default physical constants give a real strategy problem (figures measured in the full env)."""
+"""The default physical constants give a real strategy problem (figures measured in the full env, the way lap
+tables measure them: lap 2 of a race from the grid), and the measured lap is a race's lap."""
 
 import functools
 
@@ -6,7 +7,8 @@ import jax
 import numpy as np
 import pytest
 
-from jaxrace.sim import calibrate
+from jaxrace.race import evaluate
+from jaxrace.sim import calibrate, expert
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
@@ -21,13 +23,13 @@ def laps():
     @jax.jit
     def measure(pool):
         def one(track):
-            lap = functools.partial(calibrate.flying_lap, ENV, PARAMS, track)
+            lap = functools.partial(calibrate.out_lap_then_flying_lap, ENV, PARAMS, track)
             return {
                 "fresh": lap(0.5, 1.0),
                 "worn": lap(0.5, 0.3),
                 "cliff": lap(0.5, 0.1),
                 "full": lap(1.0, 1.0),
-                "light": lap(0.35, 1.0),  # enough for the run-up and the lap
+                "light": lap(0.35, 1.0),
                 "stop": lap(1.0, 1.0, box=True),
             }
 
@@ -55,3 +57,31 @@ def test_fuel_is_mass(laps):
 def test_a_stop_costs_the_pit_time_plus_the_lane(laps):
     extra = laps["stop"]["lap_time"] - laps["full"]["lap_time"]
     assert np.all(extra > PARAMS.race.pit_time) and np.all(extra < PARAMS.race.pit_time + 8.0)
+
+
+def test_the_measured_lap_is_the_race_s_second_lap():
+    # the table's lap (levels set again at the line) against lap 2 of a plain race on the same tracks
+    pool = tracks.generate_pool(jax.random.PRNGKey(42), 3, ENV.config.track)
+
+    @jax.jit
+    def both(track):
+        measured = calibrate.out_lap_then_flying_lap(ENV, PARAMS, track, 1.0, 1.0)
+        act, carry = calibrate.expert_policy(PARAMS, expert.speed_profile(track, PARAMS))
+        _, lap_times, _ = evaluate.drive(ENV, act, carry, PARAMS, track, laps=3, repeat=1, decisions=6000)
+        return measured["lap_time"], lap_times[1]
+
+    measured, raced = jax.vmap(both)(pool)
+    np.testing.assert_allclose(np.asarray(measured), np.asarray(raced), rtol=0.02)
+
+
+def test_a_lap_table_starts_where_a_run_up_fails():
+    # with the racing preset's speed-sensitive steering, a run-up launched just before a hairpin puts the expert
+    # off the road on this pool track; lap 2 from the grid completes there, as it does in a race
+    env = RaceEnv(EnvConfig(steer_grip=1.5))
+    params = env.default_params()
+    pool = tracks.generate_pool(jax.random.PRNGKey(1000), 8, env.config.track)
+    track = jax.tree_util.tree_map(lambda x: x[4], pool)
+    run_up = jax.jit(lambda t: calibrate.flying_lap(env, params, t, 1.0, 1.0))(track)
+    grid = jax.jit(lambda t: calibrate.out_lap_then_flying_lap(env, params, t, 1.0, 1.0))(track)
+    assert not bool(run_up["completed"])
+    assert bool(grid["completed"]) and np.isfinite(float(grid["lap_time"]))
