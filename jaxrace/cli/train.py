@@ -138,8 +138,10 @@ def _driver_options(args) -> dict:
         if not init_from.with_suffix(".npz").is_file():
             raise UsageError(f"--init-from: no file {init_from.with_suffix('.npz')}")
     _check_resume(out, resume)
+    if args.curve_every < 0:
+        raise UsageError(f"--curve-every must be >= 0 (0: no validation curve), got {args.curve_every}")
     return {"devices": args.devices, "eval_seeds": args.eval_seeds, "validation_seeds": args.validation_seeds,
-            "init_from": init_from, "resume": resume}
+            "init_from": init_from, "resume": resume, "curve_every": args.curve_every}
 
 
 def _train_driver(args) -> dict:

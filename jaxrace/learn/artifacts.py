@@ -45,6 +45,13 @@ def load_driver(stem: Path):
     meta = export.load_metadata(stem)
     if meta.get("layer") != "driver":
         raise ExportError(f"{stem}.json is not a driver export (layer {meta.get('layer')!r})")
+    actor, template = driver_actor(meta)
+    params, meta = export.load_params(stem, template=template)
+    return actor, params, meta
+
+
+def driver_actor(meta: dict):
+    """(DriverActor, a parameter template) of the network a driver's metadata describes."""
     net = meta["network"]
     extra = int(net.get("extra_inputs", 0))
     actor = DriverActor(encoder=net["encoder"], hidden=net["hidden"], extra_inputs=extra)
@@ -52,8 +59,7 @@ def load_driver(stem: Path):
     template = actor.init(jax.random.PRNGKey(0), ResetLSTM.initial_carry(1, net["hidden"]),
                           jnp.zeros((1, 1, size, size, 3), jnp.uint8), jnp.zeros((1, 1), bool),
                           jnp.zeros((1, 1, extra)))
-    params, meta = export.load_params(stem, template=template)
-    return actor, params, meta
+    return actor, template
 
 
 def saved_track_config(meta: dict) -> TrackConfig:

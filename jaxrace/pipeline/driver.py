@@ -73,12 +73,43 @@ class _KeepWarmStart:
                                   self.seed)
 
 
+class _ValidationCurve:
+    """OUT/validation.jsonl: every `every` updates, the greedy driver raced alone on the validation tracks (3
+    laps): completion, crashes, mean flying lap and its ratio to the expert's, beside the update and phase. The
+    training state is only read: a run's parameters are the same with or without it."""
+
+    def __init__(self, out: Path, config, seed: int, every: int, seeds):
+        self.path, self.every = out / "validation.jsonl", every
+        self.check = evaluate.make_lap_check(artifacts.driver_metadata(config, seed), list(seeds))
+        self.rows: list[dict] = []
+
+    def on_start(self, total_updates: int, done_updates: int, history) -> None:
+        # a resumed run keeps the rows of the updates it resumes after
+        old = [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()] \
+            if done_updates and self.path.is_file() else []
+        self.rows = [r for r in old if r["update"] <= done_updates]
+        self.last = done_updates
+        atomic_write_text(self.path, "".join(json.dumps(r) + "\n" for r in self.rows))
+
+    def on_chunk(self, row, runner) -> None:
+        done = row["update"]
+        if done // self.every > self.last // self.every:  # a multiple of `every` was passed in this chunk
+            self.last = done
+            actor = jax.tree_util.tree_map(np.asarray, gather(runner.train_state.params["actor"]))
+            self.rows.append({"update": done, "phase": row["phase"], **self.check(actor)})
+            with self.path.open("a") as f:
+                f.write(json.dumps(self.rows[-1]) + "\n")
+
+
 def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, devices: int = 1,
                  eval_seeds=HELD_OUT_SEEDS, validation_seeds=VALIDATION_SEEDS, init_from: Path | None = None,
-                 resume: bool = False, callbacks=(), should_stop=lambda: False, figures=None) -> dict:
+                 resume: bool = False, callbacks=(), should_stop=lambda: False, figures=None,
+                 curve_every: int = 0) -> dict:
     """Train a driver into `out` (see the module docstring) and return the run's report (train.json).
     init_from: a driver export of the same architecture to start the actor from (fine-tuning; the critic
-    starts fresh). resume: continue from OUT/resume.npz (same config and seed). Several processes
+    starts fresh). resume: continue from OUT/resume.npz (same config and seed). curve_every: race the driver
+    on the validation tracks every that many updates (OUT/validation.jsonl, validation_curve.png; 0: never).
+    Several processes
     (jax.distributed started): the env batch spans all their devices; process 0 writes every file, races and
     reports, the others train beside it and return {"process": k, "updates": n}."""
     start = time.perf_counter()
@@ -101,8 +132,12 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
                                                ("ppo", config.num_updates, False))]
     identity = {"config": export.config_to_dict(config), "seed": seed, "devices": len(devices),
                 "init_from": None if init_from is None else str(init_from)}
+    if curve_every < 0:
+        raise ConfigError(f"curve_every must be >= 0 (0: no validation curve), got {curve_every}")
+    curve = _ValidationCurve(out, config, seed, curve_every, validation_seeds) if writer and curve_every else None
     if writer:
         callbacks = [_Checkpoint(out, config, seed), _KeepWarmStart(out, config, seed), *callbacks]
+        callbacks += [curve] if curve is not None else []
     result = loop.run(phases, runner, decisions_per_update=config.num_envs * config.num_steps, callbacks=callbacks,
                       resume_path=out / "resume.npz", identity=identity, resume=resume, place=place,
                       should_stop=should_stop)
@@ -114,6 +149,8 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     artifacts.save_driver(final_stem, actor, config, seed)
     if figures is not None:
         figures.training_curve(out / "curve.png", history)
+        if curve is not None and curve.rows:
+            figures.validation_curve(out / "validation_curve.png", curve.rows)
     selection = select_driver(out, final_stem, validation_seeds)
     npz, meta = export.paths_for(out / "driver")
     decisions_per_update = config.num_envs * config.num_steps
@@ -133,6 +170,7 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
         "init_from": None if init_from is None else str(init_from) + ".npz",
         "box_request_rate": config.box_request_rate,
         "selection": selection,
+        "validation_curve": curve.rows if curve is not None else None,
     }
     if eval_seeds:
         chosen = selection["chosen"] if selection else "driver"

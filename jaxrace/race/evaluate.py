@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxrace.learn.artifacts import load_driver, saved_camera, saved_track_config
+from jaxrace.learn.artifacts import driver_actor, load_driver, saved_camera, saved_track_config
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
 from jaxrace.sim import calibrate, expert, reference, resources
@@ -100,15 +100,8 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
     act, carry = driver_policy(actor, actor_params)
     state, lap_times, path = drive(env, act, carry, params, track, laps=laps, repeat=action_repeat,
                                    decisions=max_decisions, box=box)
-    if expert_env is None:
-        expert_env = RaceEnv(dataclasses.replace(env.config, frame_size=0, steer_grip=0.0))
-    # as in the race report: the expert decides every physics step, with the fixed steering ratio it was written
-    # for; its path is kept every action_repeat steps
-    expert_params = params.replace(car=params.car.replace(steer_grip=expert_env.config.steer_grip))
-    expert_act, expert_carry = calibrate.expert_policy(expert_params, expert.speed_profile(track, expert_params),
-                                                       env.config.resource_mode)
-    _, expert_laps, expert_path = drive(expert_env, expert_act, expert_carry, expert_params, track, laps=laps,
-                                        repeat=1, decisions=max_decisions * action_repeat)
+    expert_laps, expert_path = race_expert(env, params, track, laps=laps, decisions=max_decisions * action_repeat,
+                                           expert_env=expert_env)
     race = state.race
     # The limit is timed at the mean fuel and tyre levels of the laps it is compared with (summarise: the flying
     # laps 2..n, or the first lap when there is no flying lap). Levels are not recorded per lap here, so they are
@@ -139,17 +132,67 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
     )
 
 
+def race_expert(env: RaceEnv, params, track, *, laps: int, decisions: int, expert_env: RaceEnv | None = None):
+    """The scripted expert's race beside a driver's in `env`: (lap times (laps,), path (decisions, 3)). As in the
+    race report it decides every physics step (`decisions` of them), in an env without frames (default: `env`'s
+    config without them) and with the fixed steering ratio it was written for."""
+    if expert_env is None:
+        expert_env = RaceEnv(dataclasses.replace(env.config, frame_size=0, steer_grip=0.0))
+    expert_params = params.replace(car=params.car.replace(steer_grip=expert_env.config.steer_grip))
+    act, carry = calibrate.expert_policy(expert_params, expert.speed_profile(track, expert_params),
+                                         env.config.resource_mode)
+    _, lap_times, path = drive(expert_env, act, carry, expert_params, track, laps=laps, repeat=1, decisions=decisions)
+    return lap_times, path
+
+
+def make_lap_check(meta: dict, seeds, laps: int = 3, lap_allowance_s: float = 90.0):
+    """check(actor_params) -> {completion_rate, crashes, mean_lap_time_s, lap_time_ratio_expert}: the greedy
+    driver a driver metadata describes (network, camera, tracks), raced alone on the tracks of `seeds`, in one
+    program compiled once; for a learning curve during training. A race is cut off after `lap_allowance_s` of
+    simulated time a lap. The expert's laps on the same tracks are raced once, here."""
+    import numpy as np
+
+    actor, _ = driver_actor(meta)
+    track_cfg = saved_track_config(meta)
+    env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, **saved_camera(meta)))
+    params = env.default_params()
+    repeat = meta["env"]["action_repeat"]
+    decisions = int(laps * lap_allowance_s / (params.race.dt * repeat))
+    pool = jax.jit(jax.vmap(lambda s: held_out_track(s, track_cfg)))(jnp.asarray(list(seeds)))
+    expert_laps = jax.jit(jax.vmap(lambda t: race_expert(env, params, t, laps=laps, decisions=decisions * repeat)[0]))
+    _, expert_means = _flying_means(np.asarray(expert_laps(pool)))
+
+    def one(actor_params, track):
+        act, carry = driver_policy(actor, actor_params)
+        state, lap_times, _ = drive(env, act, carry, params, track, laps=laps, repeat=repeat, decisions=decisions)
+        return lap_times, state.race.crashed[0]
+
+    race = jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+    def check(actor_params) -> dict:
+        lap_times, crashed = (np.asarray(x) for x in race(actor_params, pool))
+        mean_lap, means = _flying_means(lap_times)
+        ratios = [d / e for d, e in zip(means, expert_means) if d is not None and e is not None]
+        return {"completion_rate": float((lap_times > 0).sum() / lap_times.size), "crashes": int(crashed.sum()),
+                "mean_lap_time_s": mean_lap, "lap_time_ratio_expert": float(np.mean(ratios)) if ratios else None}
+
+    return check
+
+
+def _flying_means(lap_times):
+    """(the mean over every lap that counts, each track's mean or None): see _flying."""
+    flying, mean = _flying(lap_times)
+    return mean, [t[f].mean() if f.any() else None for t, f in zip(lap_times, flying)]
+
+
 def summarise(report: RaceReport, laps: int) -> dict:
     """The numbers `jaxrace race` prints: completion, mean lap time, its ratio to the limit."""
     import numpy as np
 
     r = jax.tree_util.tree_map(np.asarray, report)
-    flying, mean_lap = _flying(r.lap_times)
-    expert_flying, expert_mean = _flying(r.expert_lap_times)
-
     # each track's mean over the laps that count (None where none was completed)
-    driver_means = [t[f].mean() if f.any() else None for t, f in zip(r.lap_times, flying)]
-    expert_means = [t[f].mean() if f.any() else None for t, f in zip(r.expert_lap_times, expert_flying)]
+    mean_lap, driver_means = _flying_means(r.lap_times)
+    expert_mean, expert_means = _flying_means(r.expert_lap_times)
 
     def per_track(references):
         return [None if d is None or ref is None else float(d / ref) for d, ref in zip(driver_means, references)]

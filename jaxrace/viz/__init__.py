@@ -15,6 +15,11 @@ class Figures:
 
         write_training_curve(path, history)
 
+    def validation_curve(self, path, rows: list[dict]) -> None:
+        from jaxrace.viz.plots import write_validation_curve
+
+        write_validation_curve(path, rows)
+
     def reward_curves(self, path, pit_rewards=None, driver_history=None) -> None:
         from jaxrace.viz.plots import write_reward_curves
 

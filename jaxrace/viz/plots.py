@@ -88,6 +88,32 @@ def write_training_curve(path, history: list[dict]) -> None:
     plt.close(fig)
 
 
+def write_validation_curve(path, rows: list[dict]) -> None:
+    """PNG of a driver run's validation curve (jaxrace.pipeline.driver): mean flying lap, its ratio to the
+    scripted expert's, crashes and completion on the validation tracks against updates, by phase."""
+    plt = _pyplot()
+    panels = [("mean_lap_time_s", "mean flying lap (s)"), ("lap_time_ratio_expert", "lap time / expert's"),
+              ("crashes", "crashes (3-lap races)"), ("completion_rate", "laps completed")]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
+    for ax, (key, title) in zip(axes.flat, panels):
+        for phase, colour in (("imitation", "tab:orange"), ("ppo", "tab:blue")):
+            points = [(r["update"], r[key]) for r in rows if r["phase"] == phase and r.get(key) is not None]
+            if points:
+                ax.plot(*zip(*points), ".-", color=colour, label=phase)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0, 1].axhline(1.0, color="tab:green", lw=1, ls="--", label="the expert")
+    for ax in axes.flat:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("updates")
+    fig.suptitle("greedy driver on the validation tracks", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 # ------------------------------------------------------------------------------------------ race reports
 _STYLE = {  # by entry kind: colour, marker, line style: entries that drive the same race overlap, the styles
     # keep each visible

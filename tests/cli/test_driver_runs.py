@@ -129,3 +129,23 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
 
     position = checkpoint.read_position(out / "resume.npz")
     assert position["at"]["chunk"] >= 1 and position["at"]["rows"] == position["at"]["chunk"]
+
+
+def test_validation_curve_reads_the_run_without_changing_it(tiny_run, tmp_path, capsys):
+    """--curve-every races the greedy driver on the validation tracks during training: its rows come at the
+    multiples of N, in each phase, and the run's exports are byte-identical to a run without it."""
+    out = tmp_path / "curve"
+    args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "2000", "--json",
+            "--out", str(out)]
+    assert cli.main(args + ["--curve-every", "4"]) == 0
+    for name in ("driver_ppo.npz", "driver_imitation.npz"):
+        assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
+    rows = [json.loads(line) for line in (out / "validation.jsonl").read_text().splitlines()]
+    assert [(r["update"], r["phase"]) for r in rows] == [(4, "imitation"), (8, "ppo")]
+    for r in rows:
+        assert 0.0 <= r["completion_rate"] <= 1.0 and r["crashes"] >= 0
+    assert json.loads((out / "train.json").read_text())["validation_curve"] == rows
+    assert (out / "validation_curve.png").stat().st_size > 0
+    capsys.readouterr()
+    assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--curve-every", "-1"]) == 2
+    assert "--curve-every" in capsys.readouterr().err
