@@ -24,7 +24,7 @@ $(VENV)/.installed-%: $(VENV)/bin/python pyproject.toml requirements/constraints
 
 install: $(STAMP)  ## create .venv with the pinned dependency set
 
-train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, into runs/racing (~40 min)
+train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, into runs/racing (~30 min)
 	$(VENV)/bin/jaxrace train all --preset racing --out runs/racing --force
 
 race: $(STAMP)  ## the 10-lap race report of the committed joint pair (and the pair trained apart) against baselines (~1 min)

@@ -82,6 +82,7 @@ class _ValidationCurve:
         self.path, self.every = out / "validation.jsonl", every
         self.check = evaluate.make_lap_check(artifacts.driver_metadata(config, seed), list(seeds))
         self.rows: list[dict] = []
+        self.last = 0  # the update of the last row (on_start sets it to where the run starts)
 
     def on_start(self, total_updates: int, done_updates: int, history) -> None:
         # a resumed run keeps the rows of the updates it resumes after
@@ -109,9 +110,10 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     init_from: a driver export of the same architecture to start the actor from (fine-tuning; the critic
     starts fresh). resume: continue from OUT/resume.npz (same config and seed). curve_every: race the driver
     on the validation tracks every that many updates (OUT/validation.jsonl, validation_curve.png; 0: never).
-    Several processes
-    (jax.distributed started): the env batch spans all their devices; process 0 writes every file, races and
-    reports, the others train beside it and return {"process": k, "updates": n}."""
+    Several processes (jax.distributed started): the env batch spans all their devices; process 0 writes every
+    file, races and reports, the others train beside it and return {"process": k, "updates": n}."""
+    if curve_every < 0:
+        raise ConfigError(f"curve_every must be >= 0 (0: no validation curve), got {curve_every}")
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -132,8 +134,6 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
                                                ("ppo", config.num_updates, False))]
     identity = {"config": export.config_to_dict(config), "seed": seed, "devices": len(devices),
                 "init_from": None if init_from is None else str(init_from)}
-    if curve_every < 0:
-        raise ConfigError(f"curve_every must be >= 0 (0: no validation curve), got {curve_every}")
     curve = _ValidationCurve(out, config, seed, curve_every, validation_seeds) if writer and curve_every else None
     if writer:
         callbacks = [_Checkpoint(out, config, seed), _KeepWarmStart(out, config, seed), *callbacks]

@@ -1,9 +1,9 @@
 """The lap table the strategist plans over, measured on the full environment.
 
 Flying laps (lap 2 of a race from the grid) of the scripted expert (or of a driver export) over a (fuel x tire)
-grid of start levels, averaged
-over a pool of procedural tracks (jaxrace.sim.calibrate does the measuring). The JSON it writes is what `jaxrace
-train pit --table` reads; the packaged default (jaxrace/data/lap_table_expert.json) was written so.
+grid of start levels, averaged over a pool of procedural tracks (jaxrace.sim.calibrate does the measuring). The
+JSON it writes is what `jaxrace train pit --table` reads; the packaged default (jaxrace/data/lap_table_expert.json)
+was written so.
 """
 
 from __future__ import annotations

@@ -171,7 +171,7 @@ def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: in
     """Flying laps over a (fuel x tire) grid, averaged over the tracks of a pool; plus the pit-lane loss. Each
     is lap 2 of a race from the grid (out_lap_then_flying_lap).
 
-    make_policy: () -> (act, carry0) for flying_lap (default: the scripted expert).
+    make_policy: () -> (act, carry0) for out_lap_then_flying_lap (default: the scripted expert).
     Returns a dict of arrays: lap_time, fuel_used, tire_used (F, W), pit_loss (s a lap with a stop takes
     beyond the normal lap, not counting the stop itself), pit_time, lap_length (mean m), completed (F, W).
     """
