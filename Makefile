@@ -35,7 +35,7 @@ race: $(STAMP)  ## the 10-lap race report of the committed joint pair (and the p
 test: $(STAMP)  ## run the default test suite (fast, small configs)
 	$(PY) -m pytest -n 2 --dist loadfile
 
-test-all: $(STAMP)  ## also run the slow learning checks
+test-all: $(STAMP)  ## also run the slow learning checks and the multi-process ones
 	$(PY) -m pytest -n 2 --dist loadfile -m "slow or not slow"
 
 lint: $(STAMP)  ## ruff

@@ -143,7 +143,8 @@ def _add_train(sub) -> None:
     drv.add_argument("--reuse-driver", action="store_true",
                      help="all: keep the driver already in --out; measure its lap table and train the strategist")
     drv.add_argument("--validation-seeds", default="2000-2009",
-                     help="track seeds that pick driver.npz between the warm start and the PPO result")
+                     help="track seeds that pick driver.npz between the warm start and the PPO result "
+                          "('' = no selection: driver.npz is the PPO result)")
     drv.add_argument("--curve-every", type=int, default=0,
                      help="race the greedy driver on the validation tracks every N updates: validation.jsonl, "
                      "validation_curve.png, train.json's validation_curve (default 0: never; ~10 s each)")

@@ -91,7 +91,7 @@ def _run_layer(args) -> dict:
         check_out_dir(args.out)
         args.preset = args.preset or "default"
         args.eval_seeds = _seed_list(args.eval_seeds)
-        args.validation_seeds = _seed_list(args.validation_seeds) or [2000]
+        args.validation_seeds = _seed_list(args.validation_seeds)
         return _train_driver(args) if args.layer == "driver" else _train_all(args)
     return _train_pit(args)
 
@@ -140,6 +140,8 @@ def _driver_options(args) -> dict:
     _check_resume(out, resume)
     if args.curve_every < 0:
         raise UsageError(f"--curve-every must be >= 0 (0: no validation curve), got {args.curve_every}")
+    if args.curve_every and not args.validation_seeds:
+        raise UsageError("--curve-every races the driver on the validation tracks: give --validation-seeds")
     return {"devices": args.devices, "eval_seeds": args.eval_seeds, "validation_seeds": args.validation_seeds,
             "init_from": init_from, "resume": resume, "curve_every": args.curve_every}
 

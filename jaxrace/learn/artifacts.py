@@ -81,6 +81,17 @@ def saved_car_row(meta: dict) -> float:
     return float(meta.get("env", {}).get("car_row", render.CAR_ROW_FRACTION))
 
 
+TEACHER_FIELDS = ("teacher_pace", "teacher_pedal_band", "teacher_line", "teacher_line_margin", "teacher_brake_scale",
+                  "teacher_sight")
+
+
+def saved_teacher(meta: dict) -> dict:
+    """The DriverConfig fields of the teacher a driver export learned from (those its metadata records), so a
+    run that goes on from it (joint training's behaviour-cloning anchor) anchors to the same labels."""
+    config = meta.get("config", {})
+    return {name: config[name] for name in TEACHER_FIELDS if name in config}
+
+
 def saved_camera(meta: dict) -> dict:
     """The EnvConfig fields that rebuild the frames and the steering a driver export was trained with."""
     env = meta.get("env", {})

@@ -114,6 +114,8 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     file, races and reports, the others train beside it and return {"process": k, "updates": n}."""
     if curve_every < 0:
         raise ConfigError(f"curve_every must be >= 0 (0: no validation curve), got {curve_every}")
+    if curve_every and not len(validation_seeds):
+        raise ConfigError("a validation curve (curve_every > 0) races on the validation tracks: none were given")
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -190,8 +192,12 @@ def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS) -> dict |
     """driver.npz = the better of the warm start and the PPO result on validation tracks, judged the way it
     is used: 10-lap races with the one stop the expert's lap table plans. More races finished first, then
     the lower mean T_total over the tracks both finished. PPO trades safety for speed; a 3-lap race hid
-    what that costs over a race distance."""
+    what that costs over a race distance. No seeds: no selection, driver.npz is the final candidate."""
     if final_stem.name == "driver":
+        return None
+    if not len(seeds):  # no selection asked for: the final candidate (PPO's) is the driver
+        for suffix in (".npz", ".json"):
+            shutil.copyfile(final_stem.with_suffix(suffix), (out / "driver").with_suffix(suffix))
         return None
     races = {name: race_eval.race_plan(out / name, list(seeds)) for name in ("driver_imitation", "driver_ppo")}
     both = [i for i in range(len(seeds)) if all(r["t_total_s"][i] is not None for r in races.values())]

@@ -63,10 +63,11 @@ def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_s
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    if driver_stem is not None:  # the pair trains with the camera and the steering its driver learned on
+    if driver_stem is not None:  # the pair trains with the camera, the steering and the teacher its driver had
         meta = export.load_metadata(driver_stem)
         seen = {"view_metres": meta.get("env", {}).get("view_metres", config.driver.view_metres),
-                "steer_grip": artifacts.saved_steer_grip(meta), "car_row": artifacts.saved_car_row(meta)}
+                "steer_grip": artifacts.saved_steer_grip(meta), "car_row": artifacts.saved_car_row(meta),
+                **artifacts.saved_teacher(meta)}
         config = dataclasses.replace(config, driver=dataclasses.replace(config.driver, **seen))
     trainer = joint.JointTrainer(config)
     env_params = trainer.env_params()

@@ -106,11 +106,12 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
               snapshots: int = 0):
     """race(track, params, strategy, actor_params, pit_params, track_id) -> RaceLog, pure (jit/vmap it).
 
-    drivers: one of DRIVERS per car (static); snapshots: keep the states of up to this many decisions of lap
-    `snapshot_lap` (0-based, car 0's lap in progress) for a video; strategy: a PitStrategy with a leading car
-    axis. With frames on,
-    pass `track_id` into a pool whose maps are in `params.textures` (see `RaceEnv.with_track_pool`): a race
-    batch then shares one copy of each map instead of carrying its own.
+    drivers: one of DRIVERS per car (static). max_decisions: the race's allowance, shared out by lap: the race is
+    over (timed out) once the leader has taken (laps done + 1) x max_decisions / laps decisions. snapshots: keep
+    the states of up to this many decisions of lap `snapshot_lap` (0-based, car 0's lap in progress) for a video.
+    strategy: a PitStrategy with a leading car axis. With frames on, pass `track_id` into a pool whose maps are
+    in `params.textures` (see `RaceEnv.with_track_pool`): a race batch then shares one copy of each map instead of
+    carrying its own.
     """
     num_cars = env.config.num_cars
     if len(drivers) != num_cars or any(d not in DRIVERS for d in drivers):
@@ -122,6 +123,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
         raise ValueError("a learned driver needs frames: EnvConfig.frame_size > 0")
     stepper = ActionRepeat(env, repeat)
     chunks = int(math.ceil(max_decisions / trace_every))
+    lap_allowance = int(math.ceil(max_decisions / laps))  # decisions a lap may take on average, cumulatively
     resource_mode = env.config.resource_mode
 
     def race(track, params, strategy: PitStrategy, actor_params=None, pit_params=None, track_id=None,
@@ -206,8 +208,11 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
             return i + 1, inner, trace
 
         def running(c):
+            # a field whose leader is not round within its laps' share of the allowance is out of time: a car
+            # that crawls is cut off after its first lap's share, not after the whole race's
             i, inner, _ = c
-            return (i < chunks) & ~inner[4]
+            in_time = inner[8] < (jnp.max(inner[0].race.laps_done) + 1) * lap_allowance
+            return (i < chunks) & ~inner[4] & in_time
 
         obs = env.observe(state, params)
         inner = (state, obs, carry0, jnp.zeros((num_cars,), bool), jnp.zeros((), bool), log0,

@@ -29,11 +29,12 @@ sys.exit(cli.main(sys.argv[1:]))
 
 def test_kill_9_then_resume_ends_with_the_same_bytes(tiny_run, tmp_path, capsys):
     """A run SIGKILLed after 3 of its 4 chunks (by a loop callback), then resumed, ends with byte-identical
-    exports to the uninterrupted run (so the same seed and config also give the same bytes in another process)."""
+    exports to the uninterrupted run (so the same seed and config also give the same bytes in another process).
+    No validation seeds: no selection, driver.npz is the PPO result."""
     import subprocess
     import sys
 
-    args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "2000", "--json",
+    args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "", "--json",
             "--out", str(tmp_path / "killed")]
     out = tmp_path / "killed"
     proc = subprocess.run([sys.executable, "-c", KILL_AFTER_3, *args], capture_output=True, text=True, timeout=600)
@@ -44,8 +45,10 @@ def test_kill_9_then_resume_ends_with_the_same_bytes(tiny_run, tmp_path, capsys)
     assert cli.main(args + ["--resume", "--seed", "1"]) == 2  # another run's state is refused
     assert "another run" in capsys.readouterr().err
     assert cli.main(args + ["--resume"]) == 0
-    for name in ("driver_ppo.npz", "driver_imitation.npz", "driver.npz"):
+    for name in ("driver_ppo.npz", "driver_imitation.npz"):
         assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
+    assert (out / "driver.npz").read_bytes() == (out / "driver_ppo.npz").read_bytes()
+    assert json.loads((out / "train.json").read_text())["selection"] is None
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["update"] for r in rows] == [2, 4, 6, 8]
     assert cli.main(["train", "driver", "--preset", "tiny", "--out", str(tmp_path / "none"), "--resume"]) == 2
@@ -70,7 +73,7 @@ def test_env_batch_over_two_devices_and_two_processes_matches_one(tiny_run, tmp_
     from jaxrace.io import export
 
     base = [sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny", "--eval-seeds", "",
-            "--validation-seeds", "2000", "--json"]
+            "--validation-seeds", "", "--json"]
     out = tmp_path / "two"
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     proc = subprocess.run(base + ["--devices", "2", "--out", str(out)], env=env, capture_output=True, text=True,
@@ -114,7 +117,7 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
 
     out = tmp_path / "interrupted"
     proc = subprocess.Popen([sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny",
-                             "--imitation-updates", "2000", "--eval-seeds", "", "--validation-seeds", "2000",
+                             "--imitation-updates", "2000", "--eval-seeds", "", "--validation-seeds", "",
                              "--json", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while not (out / "resume.npz").is_file() and time.time() < deadline and proc.poll() is None:
@@ -149,3 +152,5 @@ def test_validation_curve_reads_the_run_without_changing_it(tiny_run, tmp_path, 
     capsys.readouterr()
     assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--curve-every", "-1"]) == 2
     assert "--curve-every" in capsys.readouterr().err
+    assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--curve-every", "4", "--validation-seeds", ""]) == 2
+    assert "--validation-seeds" in capsys.readouterr().err

@@ -82,6 +82,21 @@ def test_config_checks():
         joint.JointConfig(reward_scale_s=0.0)
 
 
+def test_the_joint_run_anchors_to_its_driver_s_own_teacher():
+    # the racing driver learned from a min-curvature teacher: joint training's BC anchor must use that one, not
+    # the centreline teacher of a fresh joint config
+    from jaxrace.io import export
+    from jaxrace.learn import artifacts
+
+    racing = artifacts.saved_teacher(export.load_metadata("experiments/pretrained/racing/driver"))
+    assert racing["teacher_line"] == "min_curvature" and racing["teacher_sight"] == 80.0
+    assert racing["teacher_brake_scale"] == 0.7 and racing["teacher_line_margin"] == 3.0
+    default = artifacts.saved_teacher(export.load_metadata("experiments/pretrained/driver"))
+    driver = joint.JointConfig().driver
+    assert all(value == getattr(driver, name) for name, value in default.items())  # unchanged for the default
+    assert dataclasses.replace(driver, **racing).teacher_line == "min_curvature"  # a valid config
+
+
 def test_tiny_joint_chunk_updates_both_layers_and_stays_finite():
     """One compiled chunk: rollout with the renderer, the driver's PPO step and the strategist's. Every env
     starts with a call due, so the strategist has macro transitions to learn from in two updates."""

@@ -97,6 +97,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.slow  # a process of its own; the lap-table strategist's two-device check runs by default
 def test_the_seeds_split_over_two_devices_train_what_one_device_trains():
     import os
     import subprocess

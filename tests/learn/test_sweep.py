@@ -47,12 +47,16 @@ def _two_processes(out):
     return json.loads(outputs[1][0].strip().splitlines()[-1])
 
 
-def test_pit_sweep_on_two_devices_and_two_processes_matches_one(tmp_path):
-    one, two = _sweep(tmp_path / "one", 1), _sweep(tmp_path / "two", 2)
-    hosts = _two_processes(tmp_path / "hosts")
+@pytest.mark.slow  # three more processes; the two-device sweep below is the default suite's check
+def test_pit_sweep_on_two_processes_matches_one_device(tmp_path):
+    one, hosts = _sweep(tmp_path / "one", 1), _two_processes(tmp_path / "hosts")
     assert hosts["processes"] == 2 and hosts["devices"] == 2
     np.testing.assert_allclose(one["per_seed"]["t_total_s"], hosts["per_seed"]["t_total_s"], rtol=1e-5)
     assert sorted(p.name for p in (tmp_path / "hosts").glob("seed_*.npz")) == [f"seed_{k}.npz" for k in range(4)]
+
+
+def test_pit_sweep_on_two_devices_matches_one(tmp_path):
+    one, two = _sweep(tmp_path / "one", 1), _sweep(tmp_path / "two", 2)
     assert one["devices"] == 1 and two["devices"] == 2 and two["seeds"] == 4
     np.testing.assert_allclose(one["per_seed"]["t_total_s"], two["per_seed"]["t_total_s"], rtol=1e-5)
     for k in range(4):

@@ -61,6 +61,16 @@ def test_thresholds_and_never(expert_races):
     assert n > 10 and plan.trace["pit_served"][:n, 0].sum() == 1 and np.max(np.diff(fuel)) > 0.1
 
 
+def test_a_crawling_car_is_timed_out_after_its_first_lap_s_share_of_the_allowance():
+    # the expert at a tenth of its pace cannot complete a lap in 200 decisions (the lap's share of 600): the race
+    # ends there, not after all 600
+    race = hierarchy.make_race(ENV, ("expert",), laps=3, repeat=2, max_decisions=600, trace_every=5, expert_pace=0.1)
+    log = jax.jit(lambda: race(TRACK, PARAMS, jax.tree_util.tree_map(lambda x: x[None], PitStrategy.never(3))))()
+    assert race_eval.outcome(jax.tree_util.tree_map(lambda x: np.asarray(x)[None, None], log), 0, 0) == "timed out"
+    assert int(log.laps_done[0]) == 0 and 200 <= int(log.decisions) < 205
+    assert float(log.progress[0]) > 10.0  # it was moving
+
+
 def test_box_decision_per_kind():
     net = PitMLP(hidden=(8,))
     params = net.init(jax.random.PRNGKey(0), jnp.zeros((3,)))
