@@ -5,6 +5,7 @@ Each compares with the tiny run of conftest's `tiny_run` fixture."""
 import json
 
 import numpy as np
+import pytest
 
 from jaxrace import cli
 
@@ -62,24 +63,46 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-def test_env_batch_over_two_devices_and_two_processes_matches_one(tiny_run, tmp_path):
-    """The driver's env batch split over 2 forced CPU host devices (gradients all-reduced by XLA) trains to the
-    same parameters as 1 device (float tolerance); split over 2 processes on 127.0.0.1 (jax.distributed, one
-    device each) it trains the 2-device run's parameters bit for bit, and process 0 alone writes and reports."""
+_TWO_DEVICE_BASE = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "", "--json"]
+
+
+def _two_devices(out):
+    """The tiny run with its env batch split over 2 forced CPU host devices, in a process of its own."""
     import os
     import subprocess
     import sys
 
-    from jaxrace.io import export
-
-    base = [sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny", "--eval-seeds", "",
-            "--validation-seeds", "", "--json"]
-    out = tmp_path / "two"
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    proc = subprocess.run(base + ["--devices", "2", "--out", str(out)], env=env, capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run([sys.executable, "-m", "jaxrace", *_TWO_DEVICE_BASE, "--devices", "2", "--out", str(out)],
+                          env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads((out / "train.json").read_text())["devices"] == 2
+
+
+def test_env_batch_over_two_devices_matches_one(tiny_run, tmp_path):
+    """The driver's env batch split over 2 forced CPU host devices (gradients all-reduced by XLA) trains to the
+    same parameters as 1 device (float tolerance)."""
+    from jaxrace.io import export
+
+    _two_devices(tmp_path / "two")
+    one, _ = export.load_params(tiny_run / "driver_ppo")
+    two, _ = export.load_params(tmp_path / "two" / "driver_ppo")
+    flat_one, flat_two = export.flatten_params(one), export.flatten_params(two)
+    for name in flat_one:
+        np.testing.assert_allclose(flat_two[name], flat_one[name], rtol=1e-4, atol=1e-5, err_msg=name)
+
+
+@pytest.mark.slow  # three more processes; the two-device check above runs by default
+def test_env_batch_over_two_processes_matches_two_devices(tmp_path):
+    """Split over 2 processes on 127.0.0.1 (jax.distributed, one device each), the driver trains the 2-device
+    run's parameters bit for bit, and process 0 alone writes and reports."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "two"
+    _two_devices(out)
+    base = [sys.executable, "-m", "jaxrace", *_TWO_DEVICE_BASE]
     hosts = tmp_path / "hosts"
     port = _free_port()
     one_device = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one device per process
@@ -92,11 +115,6 @@ def test_env_batch_over_two_devices_and_two_processes_matches_one(tiny_run, tmp_
     assert not [line for line in outputs[0][0].splitlines() if line.startswith("{")]  # process 1 says nothing
     report = json.loads(outputs[1][0].strip().splitlines()[-1])
     assert report["devices"] == 2 and report["processes"] == 2
-    one, _ = export.load_params(tiny_run / "driver_ppo")
-    two, _ = export.load_params(out / "driver_ppo")
-    flat_one, flat_two = export.flatten_params(one), export.flatten_params(two)
-    for name in flat_one:
-        np.testing.assert_allclose(flat_two[name], flat_one[name], rtol=1e-4, atol=1e-5, err_msg=name)
     for name in ("driver_ppo.npz", "driver_imitation.npz", "checkpoint.npz"):
         assert (hosts / name).read_bytes() == (out / name).read_bytes(), name
     # the whole training state, gathered from both processes (its header's rows carry wall times)
