@@ -123,6 +123,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--random-start", type=float, default=None,
                      help="share of training episodes that start anywhere on the lap at speed, not on the grid "
                      "(default: the preset's, 0; racing: 0.5)")
+    drv.add_argument("--random-start-speed", type=float, default=None,
+                     help="slowest random start, as a share of the speed the next corners allow: starts are drawn "
+                     "from U(this, 1) (default 0.6)")
     drv.add_argument("--crash-cost", type=float, default=None,
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
     drv.add_argument("--bc-floor", type=float, default=None,

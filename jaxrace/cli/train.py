@@ -103,7 +103,8 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
                 "teacher_brake_scale": "teacher_brake", "teacher_sight": "teacher_sight",
                 "teacher_pace": "teacher_pace",
                 "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
-                "random_start": "random_start", "crash_cost": "crash_cost", "bc_floor": "bc_floor"}
+                "random_start": "random_start", "random_start_min_speed": "random_start_speed",
+                "crash_cost": "crash_cost", "bc_floor": "bc_floor"}
 
 
 def _driver_config(args):

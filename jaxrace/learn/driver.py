@@ -97,6 +97,9 @@ class DriverConfig:
     # the share of training episodes that start anywhere on the lap at speed (sim.wrappers.RandomStart), not
     # on the grid: every corner is met at racing speed, not only after a clean lap
     random_start: float = 0.0
+    # a random start's speed: U(random_start_min_speed, 1) x what the next corners allow; lower values bring
+    # corners entered well below racing speed (as from the grid or out of the pit lane) anywhere on the lap
+    random_start_min_speed: float = 0.6
     crash_cost: float = 50.0  # the training env's one-off crash penalty (EnvParams.race.crash_cost)
     # Box requests during training, so the driver learns the pit lane as the strategist will send it there:
     # the probability that a decision inside the approach (decision point to pit entry) asks for a stop; the
@@ -149,6 +152,9 @@ class DriverConfig:
             raise ConfigError(f"DriverConfig.teacher_line must be one of {TEACHER_LINES}, got {self.teacher_line!r}")
         if not 0.0 <= self.random_start <= 1.0:
             raise ConfigError(f"DriverConfig.random_start must be in [0, 1], got {self.random_start}")
+        if not 0.0 <= self.random_start_min_speed <= 1.0:
+            raise ConfigError(f"DriverConfig.random_start_min_speed must be in [0, 1], got "
+                              f"{self.random_start_min_speed}")
         if not 0.0 <= self.box_request_rate <= 1.0:
             raise ConfigError(f"DriverConfig.box_request_rate must be in [0, 1], got {self.box_request_rate}")
         if self.num_envs % self.ppo.num_minibatches:
@@ -243,7 +249,7 @@ class DriverTrainer:
         if config.start_fuel is not None or config.start_tire is not None:
             inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
         if config.random_start > 0:
-            inner = RandomStart(inner, config.random_start)
+            inner = RandomStart(inner, config.random_start, speed=(config.random_start_min_speed, 1.0))
         self.wrapped = AutoReset(ActionRepeat(inner, config.action_repeat))
         self.actor = DriverActor(encoder=config.encoder, hidden=config.hidden,
                                  extra_inputs=1 if config.box_input else 0)

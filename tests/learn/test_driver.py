@@ -128,6 +128,13 @@ def test_race_rejects_bad_input(tmp_path, capsys):
     assert parse_seeds("1,4-6") == [1, 4, 5, 6]
 
 
+def test_train_driver_rejects_a_bad_random_start_speed(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli.main(["train", "driver", "--preset", "tiny", "--random-start-speed", "1.5", "--out", str(out)]) == 2
+    assert "random_start_min_speed" in capsys.readouterr().err
+    assert not (out / "driver.npz").exists()
+
+
 def test_summary_counts_laps_and_flying_lap_means():
     """evaluate.summarise on hand-made reports: completion and flying-lap means."""
     report = evaluate.RaceReport(
@@ -168,6 +175,7 @@ def test_teacher_on_a_racing_line_labels_a_pool():
 
 @pytest.mark.parametrize("field, value", [("teacher_sight", 0.0), ("teacher_sight", -5.0),
                                           ("teacher_brake_scale", 0.0), ("random_start", 1.5),
+                                          ("random_start_min_speed", -0.1), ("random_start_min_speed", 1.2),
                                           ("view_metres", 0.0), ("steer_grip", -1.0),
                                           ("crash_cost", -1.0), ("bc_floor", -0.5), ("car_row", 0.99),
                                           ("car_row", 0.3)])
