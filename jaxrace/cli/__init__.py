@@ -125,7 +125,7 @@ def _add_train(sub) -> None:
                      "(default: the preset's, 0; racing: 0.5)")
     drv.add_argument("--random-start-speed", type=float, default=None,
                      help="slowest random start, as a share of the speed the next corners allow: starts are drawn "
-                     "from U(this, 1) (default 0.6)")
+                     "from U(this, 1) (default: the preset's, 0.6; racing: 0.2)")
     drv.add_argument("--crash-cost", type=float, default=None,
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
     drv.add_argument("--bc-floor", type=float, default=None,
