@@ -19,30 +19,22 @@ import numpy as np
 
 
 def race(stem: Path, seeds: list[int], laps: int) -> list[dict]:
-    from jaxrace.learn.artifacts import load_driver, saved_track_config
+    """Per track: the selection's race (report.race_plan) and, for a car that did not finish, where it went out."""
+    from jaxrace.io.export import load_metadata
+    from jaxrace.learn.artifacts import saved_track_config
     from jaxrace.race import report
-    from jaxrace.race.hierarchy import PitStrategy
-    from jaxrace.sim import strategy
 
-    table = strategy.default_lap_table()
-    actor, actor_params, meta = load_driver(stem)
-    plan = strategy.dp_optimum(table, strategy.StrategyConfig(race_laps=laps)).plan
-    entries = [report.Entry(report.Kind.PLAN, "plan", "learned", PitStrategy.fixed_plan(plan))]
-    track_cfg = saved_track_config(meta)
-    logs = report.race_entries(entries, seeds, track_cfg=track_cfg, mode="physical", laps=laps, actor=actor,
-                               actor_params=actor_params, driver_env=meta["env"], driver_table=table,
-                               expert_table=table)["learned"]
-    pool = report.held_out_pool(seeds, track_cfg)
+    raced = report.race_plan(stem, seeds, laps)
+    pool = report.held_out_pool(seeds, saved_track_config(load_metadata(stem)))
     length, pit_end = np.asarray(pool.length), np.asarray(pool.pit_end)
     rows = []
     for t, seed in enumerate(seeds):
-        outcome = report.outcome(logs, t, 0)
-        at = float(logs.progress[t, 0, 0]) % length[t]
-        rows.append({"seed": seed, "outcome": outcome, "laps_done": int(logs.laps_done[t, 0, 0]),
-                     "stops": int(logs.stops[t, 0, 0]),
-                     "t_total_s": float(logs.race_time[t, 0, 0]) if outcome == "finished" else None,
-                     "out_at_m": None if outcome == "finished" else round(at, 1),
-                     "past_pit_exit_m": None if outcome == "finished" else round((at - pit_end[t]) % length[t], 1)})
+        out = raced["outcome"][t] != "finished"
+        at = raced["progress_m"][t] % length[t]
+        rows.append({"seed": seed, "outcome": raced["outcome"][t], "laps_done": raced["laps_done"][t],
+                     "stops": raced["stops"][t], "t_total_s": raced["t_total_s"][t],
+                     "out_at_m": round(float(at), 1) if out else None,
+                     "past_pit_exit_m": round(float((at - pit_end[t]) % length[t]), 1) if out else None})
     return rows
 
 

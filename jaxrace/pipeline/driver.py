@@ -196,8 +196,7 @@ def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS) -> dict |
     if final_stem.name == "driver":
         return None
     if not len(seeds):  # no selection asked for: the final candidate (PPO's) is the driver
-        for suffix in (".npz", ".json"):
-            shutil.copyfile(final_stem.with_suffix(suffix), (out / "driver").with_suffix(suffix))
+        _copy_as_driver(final_stem, out)
         return None
     races = {name: race_eval.race_plan(out / name, list(seeds)) for name in ("driver_imitation", "driver_ppo")}
     both = [i for i in range(len(seeds)) if all(r["t_total_s"][i] is not None for r in races.values())]
@@ -207,7 +206,11 @@ def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS) -> dict |
         scores[name] = {"finished": race["finished"], "races": len(seeds),
                         "mean_t_total_s_common": sum(common) / len(common) if common else None}
     best = max(scores, key=lambda n: (scores[n]["finished"], -(scores[n]["mean_t_total_s_common"] or 1e9)))
-    for suffix in (".npz", ".json"):
-        shutil.copyfile((out / best).with_suffix(suffix), (out / "driver").with_suffix(suffix))
+    _copy_as_driver(out / best, out)
     return {"validation_seeds": list(seeds), "laps": race_eval.VALIDATION_LAPS, "plan": races["driver_ppo"]["plan"],
             "scores": scores, "chosen": best}
+
+
+def _copy_as_driver(stem: Path, out: Path) -> None:
+    for suffix in (".npz", ".json"):
+        shutil.copyfile(stem.with_suffix(suffix), (out / "driver").with_suffix(suffix))

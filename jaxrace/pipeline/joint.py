@@ -54,6 +54,15 @@ def warm_start(driver_stem, pit_stem, config: joint.JointConfig):
     return driver_params, pit_params
 
 
+def as_its_driver_had(config: joint.JointConfig, meta: dict) -> joint.JointConfig:
+    """The joint config with the camera, the steering and the teacher a driver export was trained with (its
+    metadata), so the pair sees the frames its driver learned on and the BC anchor pulls to the same labels."""
+    seen = {"view_metres": meta.get("env", {}).get("view_metres", config.driver.view_metres),
+            "steer_grip": artifacts.saved_steer_grip(meta), "car_row": artifacts.saved_car_row(meta),
+            **artifacts.saved_teacher(meta)}
+    return dataclasses.replace(config, driver=dataclasses.replace(config.driver, **seen))
+
+
 def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_stem=None, pit_stem=None,
                 preset: str = "default", resume: bool = False, callbacks=(), should_stop=lambda: False,
                 devices: int = 1) -> dict:
@@ -63,12 +72,8 @@ def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_s
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    if driver_stem is not None:  # the pair trains with the camera, the steering and the teacher its driver had
-        meta = export.load_metadata(driver_stem)
-        seen = {"view_metres": meta.get("env", {}).get("view_metres", config.driver.view_metres),
-                "steer_grip": artifacts.saved_steer_grip(meta), "car_row": artifacts.saved_car_row(meta),
-                **artifacts.saved_teacher(meta)}
-        config = dataclasses.replace(config, driver=dataclasses.replace(config.driver, **seen))
+    if driver_stem is not None:
+        config = as_its_driver_had(config, export.load_metadata(driver_stem))
     trainer = joint.JointTrainer(config)
     env_params = trainer.env_params()
     profiles = trainer.profiles(env_params)

@@ -558,7 +558,8 @@ VALIDATION_LAPS = 10
 
 def race_plan(driver_stem, seeds, laps: int = VALIDATION_LAPS, table: strategy.LapTable | None = None) -> dict:
     """A driver export raced over `laps` laps with the DP plan of a lap table (default: the packaged expert
-    table: one stop) on each track: what picking a driver for the hierarchical race should look at."""
+    table: one stop) on each track: what picking a driver for the hierarchical race should look at. Per track:
+    T_total (None unless finished), outcome, laps completed, stops and the m of progress when the race ended."""
     table = strategy.default_lap_table() if table is None else table
     actor, actor_params, meta = load_driver(driver_stem)
     plan = strategy.dp_optimum(table, strategy.StrategyConfig(race_laps=laps)).plan
@@ -568,4 +569,6 @@ def race_plan(driver_stem, seeds, laps: int = VALIDATION_LAPS, table: strategy.L
                         expert_table=table)
     races = summarise(entries, logs, seeds, laps).entries[0]
     return {"finished": races.finished, "t_total_s": [r.t_total_s for r in races.races],
-            "plan": [int(a) for a in np.asarray(plan)]}
+            "plan": [int(a) for a in np.asarray(plan)], "outcome": [r.outcome for r in races.races],
+            "laps_done": [r.laps_done for r in races.races], "stops": [r.stops for r in races.races],
+            "progress_m": [float(x) for x in logs["learned"].progress[:, 0, 0]]}

@@ -84,17 +84,17 @@ def test_config_checks():
 
 def test_the_joint_run_anchors_to_its_driver_s_own_teacher():
     # the racing driver learned from a min-curvature teacher: joint training's BC anchor must use that one, not
-    # the centreline teacher of a fresh joint config
+    # the centreline teacher of a fresh joint config; the default driver's export leaves the config as it is
     from jaxrace.io import export
-    from jaxrace.learn import artifacts
+    from jaxrace.pipeline.joint import as_its_driver_had
 
-    racing = artifacts.saved_teacher(export.load_metadata("experiments/pretrained/racing/driver"))
-    assert racing["teacher_line"] == "min_curvature" and racing["teacher_sight"] == 80.0
-    assert racing["teacher_brake_scale"] == 0.7 and racing["teacher_line_margin"] == 3.0
-    default = artifacts.saved_teacher(export.load_metadata("experiments/pretrained/driver"))
-    driver = joint.JointConfig().driver
-    assert all(value == getattr(driver, name) for name, value in default.items())  # unchanged for the default
-    assert dataclasses.replace(driver, **racing).teacher_line == "min_curvature"  # a valid config
+    fresh = joint.JointConfig()
+    racing = as_its_driver_had(fresh, export.load_metadata("experiments/pretrained/racing/driver")).driver
+    assert (racing.teacher_line, racing.teacher_sight, racing.teacher_brake_scale, racing.teacher_line_margin) == \
+        ("min_curvature", 80.0, 0.7, 3.0)
+    assert (racing.steer_grip, racing.car_row, racing.view_metres) == (1.5, 0.92, 110.0)
+    default = as_its_driver_had(fresh, export.load_metadata("experiments/pretrained/driver")).driver
+    assert default == fresh.driver
 
 
 def test_tiny_joint_chunk_updates_both_layers_and_stays_finite():
