@@ -93,9 +93,22 @@ def main(argv=None) -> int:
     parser.add_argument("--rule-races", type=int, default=200,
                         help="races every fixed rule is scored on before the best 16 are raced on all (default 200)")
     parser.add_argument("--out", type=pathlib.Path, default=OUT, help=f"report file (default {OUT})")
+    parser.add_argument("--params", type=pathlib.Path, default=None,
+                        help="a fit.json of experiments/stint_fit.py: its fitted race and tank, not the default")
+    parser.add_argument("--laps", type=int, default=None, help="race laps (default: the stint race's, 25)")
     args = parser.parse_args(argv)
 
     config, params = S.StintConfig(), S.default_params()
+    race_name = "default StintEnv race"
+    if args.params is not None:
+        import json
+
+        from jaxrace.race.stint_fit import load_fit
+
+        config, params = load_fit(args.params, config)
+        race_name = f"the race fitted in {args.params} ({json.loads(args.params.read_text())['driver']})"
+    if args.laps is not None:
+        config = dataclasses.replace(config, race_laps=args.laps)
     keys = S.race_keys(args.races, args.seed)
     sc = jax.jit(jax.vmap(lambda k: S.draw_safety_cars(k, params.sc_rate, config)))(keys)
 
@@ -134,7 +147,7 @@ def main(argv=None) -> int:
     with_sc = np.any(sc_np > 0, 1)
     typical = float(p.lane_loss_s + p.tyre_change_s + p.refuel_s * 2 / 3)  # a green stop adding 2/3 of a tank
     lines = [
-        f"strategy_spread: {args.races} sampled races (seed {args.seed}), default StintEnv race",
+        f"strategy_spread: {args.races} sampled races (seed {args.seed}), {race_name}",
         f"race: {config.race_laps} laps, tank {config.tank_laps} laps, fill options "
         + "/".join(f"{x:.3g}" for x in config.fuel_options)
         + f"; SC {config.sc_length[0]}-{config.sc_length[1]} laps, starting on {float(p.sc_rate):.3g} of the "

@@ -93,6 +93,9 @@ def _add_train(sub) -> None:
                      "0.5,0.625,0.75,0.875,1)")
     pit.add_argument("--two-compounds", action="store_true",
                      help="stints: two compounds must be used in the race, or it is disqualified")
+    pit.add_argument("--stint-fit", default=None, metavar="FIT.json",
+                     help="stints: the race fitted to the full env by experiments/stint_fit.py (per-compound lap "
+                     "tables measured with a driver), with its tank and fills, instead of the default race")
     drv = p.add_argument_group("driver")
     drv.add_argument("--imitation-updates", type=non_negative_int, default=None,
                      help="override the preset's imitation (warm-start) updates")
@@ -126,6 +129,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--random-start-speed", type=float, default=None,
                      help="slowest random start, as a share of the speed the next corners allow: starts are drawn "
                      "from U(this, 1) (default: the preset's, 0.6; racing: 0.2)")
+    drv.add_argument("--safety-car-share", type=float, default=None,
+                     help="share of training episodes with the safety car out for one lap, in [0, 1]: the driver "
+                     "learns to keep to the delta (default: the preset's, 0)")
     drv.add_argument("--crash-cost", type=float, default=None,
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
     drv.add_argument("--bc-floor", type=float, default=None,
@@ -169,7 +175,8 @@ def _add_race(sub) -> None:
     p.add_argument("--seed", type=non_negative_int, default=None, help="one track seed (default 1000 with --pit)")
     p.add_argument("--seeds", default=None,
                    help="track seeds to aggregate over, e.g. 1000-1019 or 3,5,8 (default 1000-1019 without --pit)")
-    p.add_argument("--laps", type=positive_int, default=None, help="laps per race (default 10 with --pit, else 3)")
+    p.add_argument("--laps", type=positive_int, default=None,
+                   help="laps per race (default 3; with --pit 10, or the stint strategist's race's)")
     p.add_argument("--table", default=None,
                    help="the learned driver's lap table, for its DP plan and best threshold (default: the "
                    "lap_table.json beside --pit, else the packaged expert table)")
@@ -179,6 +186,13 @@ def _add_race(sub) -> None:
     p.add_argument("--compound", default=None,
                    help="without --pit: the tyre compound every car starts on, soft, medium or hard (default "
                    "medium); the limits are timed with its grip")
+    p.add_argument("--sc-rate", type=float, default=None,
+                   help="with --pit: the chance a safety car comes out on each lap from the second to the "
+                   "second-to-last, in [0, 1] (one per race at most; every entry on a track meets the same one; "
+                   "default: a stint strategist's race's, else 0: none)")
+    p.add_argument("--safety-car", action="store_true",
+                   help="without --pit: race with the safety car out for the second lap and report the seconds "
+                   "the driver spent above its delta, beside the expert's laps (the delta check)")
     p.add_argument("--thresholds", default=",".join(f"{t:.2f}" for t in (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4,
                                                                          0.45, 0.5)),
                    help="fixed thresholds on min(fuel, tire) also raced with the learned driver ('' = none)")

@@ -19,7 +19,8 @@ def run_race(args) -> dict:
     text = args.seeds if args.seeds is not None else (str(args.seed) if args.seed is not None else
                                                       ("1000" if hierarchical else "1000-1019"))
     seeds = parse_seeds(text)
-    laps = args.laps if args.laps is not None else (10 if hierarchical else 3)
+    # with --pit: the strategist's race's laps (10 for a lap-table strategist), decided once it is loaded
+    laps = args.laps if args.laps is not None else (None if hierarchical else 3)
     driver = export_stem(args.driver, "--driver")
     if args.cars != 1 and not hierarchical:
         raise UsageError("--cars needs --pit (a multi-car race is a hierarchical race)")
@@ -27,12 +28,20 @@ def run_race(args) -> dict:
         raise UsageError(f"--cars must be 1 to 4, got {args.cars}")
     if args.cars > 1 and len(seeds) != 1:
         raise UsageError("--cars races one track: give --seed S")
+    sc_rate = getattr(args, "sc_rate", None)
+    if sc_rate is not None and not 0.0 <= sc_rate <= 1.0:
+        raise UsageError(f"--sc-rate must be a probability in [0, 1], got {sc_rate}")
+    if sc_rate and not hierarchical:
+        raise UsageError("--sc-rate needs --pit (it draws safety cars in the hierarchical race; the driver's own "
+                         "check is --safety-car)")
     if args.cars > 1 and getattr(args, "versus", None):
         raise UsageError("--versus belongs to the single-car report, not to a grid race (--cars)")
     if not hierarchical:
         for flag in ("human", "gif", "table", "versus"):
             if getattr(args, flag, None):
                 raise UsageError(f"--{flag} needs --pit (it belongs to the hierarchical race report)")
+        if getattr(args, "safety_car", False):
+            return _delta_check(args, driver, seeds, laps)
         out = Path(args.out) if args.out else None
         if out is not None:
             check_out_dir(out)
@@ -48,12 +57,35 @@ def run_race(args) -> dict:
         if not args.json:
             print_summary(summary, laps)
         return summary
+    if getattr(args, "safety_car", False):
+        raise UsageError("--safety-car is the driver's delta check (without --pit)")
     if args.compound:
         raise UsageError("--compound belongs to the driver's race alone (without --pit): the strategist of the "
                          "hierarchical race does not choose compounds yet")
     from jaxrace.cli import race_report
 
     return race_report.run_report(args, driver, export_stem(args.pit, "--pit"), seeds, laps)
+
+
+def _delta_check(args, driver, seeds, laps) -> dict:
+    if laps < 2:
+        raise UsageError("--safety-car puts the safety car out on the second lap: give --laps 2 or more")
+    for flag in ("out", "compound"):
+        if getattr(args, flag, None):
+            raise UsageError(f"--{flag} does not go with --safety-car")
+    from jaxrace.race.evaluate import delta_check
+
+    summary = delta_check(driver, seeds, laps=laps, sc_lap=1)
+    if not args.json:
+        sc, expert = summary["sc_lap_time_s"], summary["expert_sc_lap_time_s"]
+        print(f"delta check: {summary['tracks']} held-out tracks x {laps} laps, the safety car out on lap 2 "
+              f"(delta {summary['delta_speed_m_s']:.0f} m/s), driver {summary['driver']}")
+        print(f"  {summary['violation_s']:.2f} s above the delta in all "
+              f"({summary['violation_s_per_sc_lap']:.2f} s per safety-car lap), {summary['crashes']} crashes, "
+              f"{summary['sc_laps_completed']}/{summary['tracks']} safety-car laps completed")
+        print("  safety-car lap " + (f"{sc:.2f} s" if sc else "not completed") + " | scripted expert "
+              + (f"{expert:.2f} s" if expert else "no lap"))
+    return summary
 
 
 def write_driver_files(out: Path, summary: dict, report, track_cfg, seed: int) -> None:

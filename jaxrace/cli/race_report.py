@@ -52,7 +52,7 @@ def _human(args, seeds):
     return human
 
 
-def run_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> dict:
+def run_report(args, driver: Path, pit: Path, seeds: list[int], laps: int | None) -> dict:
     from jaxrace.race import hierarchical
 
     thresholds = parse_thresholds(args.thresholds)
@@ -65,7 +65,11 @@ def run_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> di
     if args.cars > 1:
         from jaxrace.race import report as race_eval
 
-        grid = hierarchical.grid_report(driver, pit, seeds[0], laps, args.cars, mode=args.mode, table=table)
+        if args.sc_rate:
+            raise UsageError("--sc-rate belongs to the single-car report, not to a grid race (--cars)")
+
+        grid = hierarchical.grid_report(driver, pit, seeds[0], 10 if laps is None else laps, args.cars,
+                                        mode=args.mode, table=table)
         text = race_eval.grid_text(grid)
         if not args.json:
             print(text)
@@ -74,7 +78,7 @@ def run_report(args, driver: Path, pit: Path, seeds: list[int], laps: int) -> di
         return grid.to_dict()
     report, text = hierarchical.race_report(driver, pit, seeds, laps, out=out, gif=args.gif, figures=figures(),
                                             mode=args.mode, thresholds=thresholds, table=table, versus=versus,
-                                            human=human)
+                                            human=human, sc_rate=args.sc_rate)
     if not args.json:
         print(text)
         if "gif" in report.about:

@@ -104,7 +104,8 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
                 "teacher_pace": "teacher_pace",
                 "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
                 "random_start": "random_start", "random_start_min_speed": "random_start_speed",
-                "crash_cost": "crash_cost", "bc_floor": "bc_floor"}
+                "crash_cost": "crash_cost", "bc_floor": "bc_floor",
+                "safety_car_share": "safety_car_share"}
 
 
 def _driver_config(args):
@@ -251,7 +252,7 @@ def _train_pit(args) -> dict:
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
     if args.preset == "stints":
         return _train_stint_pit(args, out_dir)
-    for flag in ("sc_rate", "fuel_options", "two_compounds"):
+    for flag in ("sc_rate", "fuel_options", "two_compounds", "stint_fit"):
         if getattr(args, flag, None):
             raise UsageError(f"--{flag.replace('_', '-')} belongs to the stint race (--preset stints)")
     from jaxrace.learn.presets import pit_preset
@@ -271,6 +272,8 @@ def _train_pit(args) -> dict:
 
 
 def _train_stint_pit(args, out_dir: Path) -> dict:
+    import jax.numpy as jnp
+
     from jaxrace.learn.presets import stint_pit_preset
     from jaxrace.pipeline.pit_stints import train_stint_pit
     from jaxrace.sim import stints
@@ -284,8 +287,18 @@ def _train_stint_pit(args, out_dir: Path) -> dict:
             raise UsageError(f"--fuel-options must be numbers separated by commas, got {args.fuel_options!r}") from None
     if args.two_compounds:
         race["require_two_compounds"] = True
-    config = stint_pit_preset(StintConfig(**race))  # a bad level raises a ConfigError naming the field
-    params = stints.default_params(**({} if args.sc_rate is None else {"sc_rate": args.sc_rate}))
+    stint = StintConfig(**race)  # a bad level raises a ConfigError naming the field
+    params = stints.default_params()
+    if getattr(args, "stint_fit", None):
+        from jaxrace.race.stint_fit import load_fit
+
+        if args.fuel_options is not None:
+            raise UsageError("--fuel-options and --stint-fit both set the fills: the fit's follow its tank")
+        stint, params = load_fit(args.stint_fit, stint)
+    if args.sc_rate is not None:
+        params = params.replace(sc_rate=jnp.asarray(args.sc_rate, jnp.float32))
+        stints.validate(params)
+    config = stint_pit_preset(stint)
     if args.updates is not None:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")

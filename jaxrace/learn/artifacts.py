@@ -13,10 +13,11 @@ import numpy as np
 from jaxrace.errors import ExportError, LapTableError
 from jaxrace.io import export
 from jaxrace.learn.networks import DriverActor, PitMLP, ResetLSTM
-from jaxrace.sim import render, strategy
+from jaxrace.sim import render, stints, strategy
 from jaxrace.sim.track import TrackConfig
 
 PIT_OBS_DIMS = (3, 5, 6)  # fuel, tire, laps left; + the lap's fuel and wear; + the last lap time
+STINT_OBS_DIM = 13  # sim.stints.observe
 
 
 # ---------------------------------------------------------------------------------------------- drivers
@@ -111,23 +112,48 @@ def pit_metadata(hidden, obs_dim: int, config, n_actions: int = 2, **extra) -> d
     }
 
 
-def load_pit(stem: Path):
-    """(PitMLP, params, metadata) from a strategist export."""
+def load_pit(stem: Path, stints_ok: bool = False):
+    """(PitMLP, params, metadata) from a strategist export. stints_ok: also a strategist of the stint race
+    (13 inputs, a box action per compound and fill; `stint_race` rebuilds its race), for the races that read
+    the car through the pit wall (race.pit_wall)."""
     meta = export.load_metadata(stem)
     if meta.get("layer") != "pit":
         raise ExportError(f"{stem}.json is not a strategist export (layer {meta.get('layer')!r})")
     net = meta["network"]
-    if net.get("n_actions", 2) != 2:
+    stint = net.get("n_actions", 2) != 2
+    if stint and not stints_ok:
         raise ExportError(f"{stem}: a strategist of the stint race ({net.get('n_actions')} actions: compound and "
-                          "fuel at every stop) does not race the full env, whose stops are box or stay out")
-    if net.get("obs_dim") not in PIT_OBS_DIMS:
+                          "fuel at every stop) does not race here, whose stops are box or stay out")
+    if stint and net.get("obs_dim") != STINT_OBS_DIM:
+        raise ExportError(f"{stem}: a stint strategist reads {STINT_OBS_DIM} features, got obs_dim "
+                          f"{net.get('obs_dim')}")
+    if not stint and net.get("obs_dim") not in PIT_OBS_DIMS:
         raise ExportError(f"{stem}: the race needs a strategist that reads fuel, tire, laps left (obs_dim 3) and "
                           f"optionally the lap's fuel and wear (5) and the last lap time (6), got obs_dim "
                           f"{net.get('obs_dim')}")
-    network = PitMLP(hidden=tuple(net["hidden"]))
+    network = PitMLP(hidden=tuple(net["hidden"]), n_actions=net.get("n_actions", 2))
     template = network.init(jax.random.PRNGKey(0), jnp.zeros((net["obs_dim"],), jnp.float32))
     params, meta = export.load_params(stem, template=template)
     return network, params, meta
+
+
+def is_stint_pit(meta: dict) -> bool:
+    return meta.get("network", {}).get("n_actions", 2) != 2
+
+
+def stint_race(meta: dict):
+    """(StintConfig, StintParams) a stint strategist export was trained on (exports from before the params
+    were recorded: the default race's)."""
+    fields = dict(meta.get("config", {}).get("stint") or {})
+    for name in ("fuel_options", "sc_length"):
+        if name in fields:
+            fields[name] = tuple(fields[name])
+    try:
+        config = stints.StintConfig(**fields)
+        params = stints.params_from_dict(meta.get("stint_params") or {})
+    except (TypeError, ValueError) as err:
+        raise ExportError(f"the strategist's stint race does not load: {err}") from None
+    return config, params
 
 
 # ------------------------------------------------------------------------------------------- lap tables

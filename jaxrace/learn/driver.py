@@ -38,7 +38,7 @@ from jaxrace.learn.networks import Critic, DriverActor, ResetLSTM, box_state_inp
 from jaxrace.sim import expert, reference, render
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
-from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels, RandomStart
+from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels, RandomStart, SafetyCarLaps
 
 TEACHER_LINES = ("centre", "min_curvature", "min_time")
 LINE_BATCH = 8  # pool tracks whose racing lines are solved together
@@ -101,6 +101,9 @@ class DriverConfig:
     # corners entered well below racing speed (as from the grid or out of the pit lane) anywhere on the lap
     random_start_min_speed: float = 0.6
     crash_cost: float = 50.0  # the training env's one-off crash penalty (EnvParams.race.crash_cost)
+    # the share of training episodes with the safety car out for one of their laps (sim.wrappers.SafetyCarLaps):
+    # the teacher keeps under the delta, and the reward costs each m/s above it (EnvParams.race.delta_cost)
+    safety_car_share: float = 0.0
     # Box requests during training, so the driver learns the pit lane as the strategist will send it there:
     # the probability that a decision inside the approach (decision point to pit entry) asks for a stop; the
     # request latches in the env, the expert's labels slow for the lane. ~0.02 boxes ~40 % of laps.
@@ -155,6 +158,8 @@ class DriverConfig:
         if not 0.0 <= self.random_start_min_speed <= 1.0:
             raise ConfigError(f"DriverConfig.random_start_min_speed must be in [0, 1], got "
                               f"{self.random_start_min_speed}")
+        if not 0.0 <= self.safety_car_share <= 1.0:
+            raise ConfigError(f"DriverConfig.safety_car_share must be in [0, 1], got {self.safety_car_share}")
         if not 0.0 <= self.box_request_rate <= 1.0:
             raise ConfigError(f"DriverConfig.box_request_rate must be in [0, 1], got {self.box_request_rate}")
         if self.num_envs % self.ppo.num_minibatches:
@@ -250,6 +255,8 @@ class DriverTrainer:
             inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
         if config.random_start > 0:
             inner = RandomStart(inner, config.random_start, speed=(config.random_start_min_speed, 1.0))
+        if config.safety_car_share > 0:
+            inner = SafetyCarLaps(inner, config.safety_car_share)
         self.wrapped = AutoReset(ActionRepeat(inner, config.action_repeat))
         self.actor = DriverActor(encoder=config.encoder, hidden=config.hidden,
                                  extra_inputs=1 if config.box_input else 0)
@@ -361,6 +368,7 @@ class DriverTrainer:
                 "crashes": (new_done & info["crashed"][:, 0]).sum(),
                 "pit_stops": info["pit_served"][:, 0].sum(),
                 "finishes": (new_done & info["finished"][:, 0]).sum(),
+                "sc_violation_s": jnp.where(new_done, info["sc_violation_s"][:, 0], 0.0).sum(),
                 "reward": reward.mean(),
                 "speed": info["speed"][:, 0].mean(),
             }
@@ -506,6 +514,8 @@ def _summarise(stats):
         "crash_rate": total["crashes"] / episodes,
         "pit_stops": total["pit_stops"],
         "finish_rate": total["finishes"] / episodes,
+        # seconds above the safety car's delta per finished episode (0 without safety cars in training)
+        "sc_violation_s": total["sc_violation_s"] / episodes,
         "reward": stats["reward"].mean(),
         "speed": stats["speed"].mean(),
     }

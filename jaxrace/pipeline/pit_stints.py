@@ -4,6 +4,7 @@ OUT/pit.npz + .json."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -77,6 +78,8 @@ def train_stint_pit(out_dir: Path | None, config: pit_train.PitTrainConfig, *, s
     if out_dir is not None:
         metadata = artifacts.pit_metadata(config.hidden, stint.obs_dim, config, n_actions=stint.num_actions,
                                           preset="stints", seed=seed, seed_index=best, seeds=seeds,
+                                          stint_params={f.name: np.asarray(getattr(params, f.name)).tolist()
+                                                        for f in dataclasses.fields(params)},
                                           results={k: report[k] for k in ("t_total", "gap_to_expectimax")})
         best_params = jax.tree_util.tree_map(lambda x: np.asarray(x[best]), runner.train_state.params)
         npz, meta = export.save_params(Path(out_dir) / "pit", best_params, metadata, force=force)

@@ -20,7 +20,7 @@ from jaxrace.io import export
 from jaxrace.io.files import atomic_write_text
 from jaxrace.learn.artifacts import load_driver, saved_camera
 from jaxrace.race import evaluate
-from jaxrace.sim import calibrate, strategy
+from jaxrace.sim import calibrate, resources, strategy
 from jaxrace.sim import track as track_lib
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
@@ -29,8 +29,10 @@ DEFAULT_TIRE = (0.05, 0.15, 0.25, 0.4, 0.6, 0.8, 1.0)
 
 
 def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mode: str = "physical",
-                  driver=None) -> dict:
-    """Measure a lap table with the expert, or with a driver export (its greedy pixel policy)."""
+                  driver=None, compound: str = "medium", race_overrides: dict | None = None) -> dict:
+    """Measure a lap table with the expert, or with a driver export (its greedy pixel policy), on fresh sets
+    of `compound` at each grid point. race_overrides: RaceParams fields to change (env.default_params)."""
+    fitted = resources.compound_index(compound)  # a bad name fails before anything is compiled
 
 
     make_policy, repeat, env_config = None, 1, EnvConfig(resource_mode=mode)
@@ -40,7 +42,8 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
         repeat = meta["env"]["action_repeat"]
         make_policy = lambda: evaluate.driver_policy(actor, actor_params)
     env = RaceEnv(env_config)
-    params = env.default_params()
+    params = env.default_params(**(race_overrides or {}))
+    params = params.replace(resources=params.resources.replace(start_compound=fitted))
     pool = track_lib.generate_pool(jax.random.PRNGKey(seed), tracks, env.config.track)
     start = time.perf_counter()
     measure = jax.jit(lambda pool: calibrate.measure_lap_grid(env, params, pool, fuel_grid, tire_grid,
@@ -51,7 +54,8 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
         # The driver completed no lap with a stop (it never trained on pit stops): the pit-lane loss is then
         # the expert's on the same tracks, and the table says so.
         expert_env = RaceEnv(EnvConfig(resource_mode=mode))
-        expert_params = expert_env.default_params()
+        expert_params = expert_env.default_params(**(race_overrides or {}))
+        expert_params = expert_params.replace(resources=expert_params.resources.replace(start_compound=fitted))
         stop = jax.jit(lambda pool: calibrate.measure_lap_grid(expert_env, expert_params, pool, [0.5, 1.0],
                                                                [0.5, 1.0])["pit_loss"])
         grid["pit_loss"] = np.asarray(stop(pool))
@@ -67,6 +71,7 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
         "format": "jaxrace-lap-table/1",
         "driver": "expert" if driver is None else str(driver),
         "resource_mode": mode,
+        "compound": compound,
         "track_key_seed": seed,
         "tracks": tracks,
         "lap_length_m": float(grid["lap_length"]),

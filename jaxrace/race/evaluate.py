@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxrace.errors import ConfigError
 from jaxrace.learn.artifacts import driver_actor, load_driver, saved_camera, saved_track_config
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
@@ -64,13 +65,19 @@ def driver_policy(actor: DriverActor, actor_params):
     return act, ResetLSTM.initial_carry(1, actor.hidden)
 
 
-def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, decisions: int, box=None):
+def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, decisions: int, box=None,
+          safety_car=None):
     """Car 0 races `laps` laps from the grid under `act(state, obs, carry, box) -> (action, carry)`, a decision
-    every `repeat` physics steps. Returns (final state, lap times (laps,), path (decisions, 3): x, y, speed at each
+    every `repeat` physics steps. safety_car: (first lap, lap after the last), 0-based, of a safety car out in
+    this race (None: none). Returns (final state, lap times (laps,), path (decisions, 3): x, y, speed at each
     decision, NaN once the race is over)."""
     stepper = ActionRepeat(env, repeat)
     params = params.replace(race=params.race.replace(num_laps=laps))
     _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
+    if safety_car is not None:
+        race = state.race
+        state = state.replace(race=race.replace(sc_start=jnp.full_like(race.sc_start, safety_car[0]),
+                                                sc_end=jnp.full_like(race.sc_end, safety_car[1])))
     obs = env.observe(state, params)
 
     def decide(c, _):
@@ -132,7 +139,8 @@ def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *
     )
 
 
-def race_expert(env: RaceEnv, params, track, *, laps: int, decisions: int, expert_env: RaceEnv | None = None):
+def race_expert(env: RaceEnv, params, track, *, laps: int, decisions: int, expert_env: RaceEnv | None = None,
+                safety_car=None):
     """The scripted expert's race beside a driver's in `env`: (lap times (laps,), path (decisions, 3)). As in the
     race report it decides every physics step (`decisions` of them), in an env without frames (default: `env`'s
     config without them) and with the fixed steering ratio it was written for."""
@@ -141,8 +149,55 @@ def race_expert(env: RaceEnv, params, track, *, laps: int, decisions: int, exper
     expert_params = params.replace(car=params.car.replace(steer_grip=expert_env.config.steer_grip))
     act, carry = calibrate.expert_policy(expert_params, expert.speed_profile(track, expert_params),
                                          env.config.resource_mode)
-    _, lap_times, path = drive(expert_env, act, carry, expert_params, track, laps=laps, repeat=1, decisions=decisions)
+    _, lap_times, path = drive(expert_env, act, carry, expert_params, track, laps=laps, repeat=1, decisions=decisions,
+                               safety_car=safety_car)
     return lap_times, path
+
+
+def delta_check(stem, seeds: list[int], laps: int = 3, sc_lap: int = 1) -> dict:
+    """A driver export raced alone on held-out tracks with the safety car out for lap `sc_lap` (0-based; the
+    delta applies from sim.race.DELTA_GRACE m into it): the seconds it drove above the delta, and its laps
+    under and after the safety car beside the scripted expert's on the same tracks (which keeps to the delta
+    by construction). Lap times are from the line; the grid lap is lap 0."""
+    import numpy as np
+
+    if not 0 <= sc_lap < laps:
+        raise ConfigError(f"the safety car's lap must be one of the race's 0..{laps - 1}, got {sc_lap}")
+    actor, params, meta = load_driver(Path(stem))
+    track_cfg = saved_track_config(meta)
+    env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, **saved_camera(meta)))
+    env_params = env.default_params()
+    repeat = meta["env"]["action_repeat"]
+    max_decisions = int(laps * 3 * 60.0 / (env_params.race.dt * repeat))
+    window = (sc_lap, sc_lap + 1)
+
+    def one(actor_params, seed):
+        track = held_out_track(seed, track_cfg)
+        act, carry = driver_policy(actor, actor_params)
+        state, lap_times, _ = drive(env, act, carry, env_params, track, laps=laps, repeat=repeat,
+                                    decisions=max_decisions, safety_car=window)
+        expert_laps, _ = race_expert(env, env_params, track, laps=laps, decisions=max_decisions * repeat,
+                                     safety_car=window)
+        return lap_times, state.race.sc_violation_s[0], state.race.crashed[0], expert_laps
+
+    lap_times, violation, crashed, expert_laps = (np.asarray(x) for x in jax.device_get(
+        jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds))))
+    done = lap_times[:, sc_lap] > 0
+
+    def mean(x, mask):
+        return float(x[mask].mean()) if mask.any() else None
+
+    return {
+        "driver": str(stem) + ".npz", "seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else list(seeds),
+        "laps_per_race": laps, "sc_lap": sc_lap, "delta_speed_m_s": float(env_params.race.sc_delta_speed),
+        "tracks": len(seeds), "crashes": int(crashed.sum()),
+        "sc_laps_completed": int(done.sum()),
+        "violation_s": float(violation.sum()), "violation_s_per_sc_lap": float(violation.sum() / max(done.sum(), 1)),
+        "sc_lap_time_s": mean(lap_times[:, sc_lap], done),
+        "expert_sc_lap_time_s": mean(expert_laps[:, sc_lap], expert_laps[:, sc_lap] > 0),
+        "per_track": {"violation_s": violation.round(3).tolist(), "lap_times_s": lap_times.round(3).tolist(),
+                      "expert_lap_times_s": expert_laps.round(3).tolist()},
+    }
 
 
 def make_lap_check(meta: dict, seeds, laps: int = 3, lap_allowance_s: float = 90.0):

@@ -14,7 +14,14 @@ from pathlib import Path
 
 from jaxrace.errors import ConfigError
 from jaxrace.io.files import atomic_write_text
-from jaxrace.learn.artifacts import load_driver, load_physical_table, load_pit, saved_camera, saved_track_config
+from jaxrace.learn.artifacts import (
+    is_stint_pit,
+    load_driver,
+    load_physical_table,
+    load_pit,
+    saved_camera,
+    saved_track_config,
+)
 from jaxrace.race import report as race_eval
 from jaxrace.race.hierarchy import PitStrategy
 from jaxrace.sim import strategy
@@ -66,9 +73,9 @@ class Pair:
     pit_meta: dict
 
 
-def load_pair(driver: Path, pit: Path) -> Pair:
+def load_pair(driver: Path, pit: Path, stints_ok: bool = False) -> Pair:
     actor, actor_params, meta = load_driver(driver)
-    pit_net, pit_params, pit_meta = load_pit(pit)
+    pit_net, pit_params, pit_meta = load_pit(pit, stints_ok=stints_ok)
     return Pair({"actor": actor, "actor_params": actor_params, "driver_env": meta["env"], "pit_net": pit_net,
                  "pit_params": pit_params, "pit_obs_dim": pit_meta["network"]["obs_dim"]}, meta, pit_meta)
 
@@ -76,9 +83,13 @@ def load_pair(driver: Path, pit: Path) -> Pair:
 def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, mode: str = "physical",
                         thresholds=race_eval.DEFAULT_THRESHOLDS, table: Path | None = None,
                         versus: tuple[Path, Path] | None = None, human: dict | None = None,
-                        pair: Pair | None = None, tables: Tables | None = None) -> race_eval.RaceReport:
+                        pair: Pair | None = None, tables: Tables | None = None,
+                        sc_rate: float = 0.0) -> race_eval.RaceReport:
     """The single-car report (with the traces of the first track) of the pair (driver, pit) on `seeds`.
-    pair, tables: already loaded (load_pair, resolve_tables) by a caller that needs them again."""
+    pair, tables: already loaded (load_pair, resolve_tables) by a caller that needs them again. sc_rate: the
+    safety car's chance on each lap it may start on; every entry on a track meets the same draw."""
+    if not 0.0 <= sc_rate <= 1.0:
+        raise ConfigError(f"sc_rate must be a probability in [0, 1], got {sc_rate}")
     start = time.perf_counter()
     pair = load_pair(driver, pit) if pair is None else pair
     tables = resolve_tables(table, pit, mode) if tables is None else tables
@@ -89,7 +100,7 @@ def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *,
                                reward_mode=reward_mode, track_dp=tables.lap_length_m is not None)
     logs = race_eval.race_entries(entries, seeds, track_cfg=track_cfg, mode=mode, laps=laps, **pair.race,
                                   driver_table=tables.driver, expert_table=tables.expert,
-                                  table_length_m=tables.lap_length_m)
+                                  table_length_m=tables.lap_length_m, sc_rate=sc_rate)
     if versus is not None:  # the other pair's hierarchical race, same tracks, same program shape
         other = load_pair(*versus)
         # the same tracks and frames (each pair races with its own steering ratio, which its export records)
@@ -100,13 +111,13 @@ def hierarchical_report(driver: Path, pit: Path, seeds: list[int], laps: int, *,
         entry = race_eval.Entry(race_eval.Kind.VERSUS, VERSUS, "learned", PitStrategy.learned(laps),
                                 f"{versus[0]}.npz + {versus[1]}.npz")
         other_logs = race_eval.race_entries([entry], seeds, track_cfg=track_cfg, mode=mode, laps=laps, **other.race,
-                                            driver_table=tables.driver, expert_table=tables.expert)
+                                            driver_table=tables.driver, expert_table=tables.expert, sc_rate=sc_rate)
         entries = entries + [dataclasses.replace(entry, driver="versus")]
         logs = {**logs, "versus": other_logs["learned"]}
     report = race_eval.summarise(entries, logs, seeds, laps, with_trace=True)
     report = report.with_about(driver=str(driver) + ".npz", pit=str(pit) + ".npz", mode=mode, pit_reward=reward_mode,
                                driver_table=tables.driver_source, expert_table=tables.expert_source,
-                               wall_s=time.perf_counter() - start)
+                               sc_rate=sc_rate, wall_s=time.perf_counter() - start)
     if human is not None:
         report = dataclasses.replace(report, human=human_record(human, laps))
     return report
@@ -143,7 +154,14 @@ def report_text(report: race_eval.RaceReport) -> str:
     lines = [f"hierarchical race: {report.laps} laps, {about['mode']} resources, track"
              f"{'s' if len(seeds) > 1 else ''} {seeds[0] if len(seeds) == 1 else f'{seeds[0]}-{seeds[-1]}'}",
              f"  driver {about['driver']}  strategist {about['pit']} ({about['pit_reward']} reward)",
-             f"  lap tables: learned driver {about['driver_table']}; expert {about['expert_table']}", ""]
+             f"  lap tables: learned driver {about['driver_table']}; expert {about['expert_table']}"
+             if "stint_race" not in about else f"  race: {about['driver_table']}, a stop "
+             f"{about['stint_race']['pit_time']:.1f} s + {about['stint_race']['refuel_time']:.0f} s a tank + "
+             f"{about['stint_race']['tyre_change_time']:.0f} s tyres"]
+    if about.get("sc_rate"):
+        lines.append(f"  safety car: a chance of {about['sc_rate']:g} on each lap from the second to the "
+                     "second-to-last, one draw per track for every entry")
+    lines.append("")
     for row in report.main_entries:  # the sweep is ranked only
         note = f" ({row.note})" if row.note else ""
         lines += [race_eval.lap_table_text(row.name + note, row.races[0]), ""]
@@ -183,14 +201,30 @@ def write_grid_files(out: Path, grid: race_eval.GridReport, text: str) -> None:
     atomic_write_text(out / "race.md", "# jaxrace grid race\n\n```\n" + text + "\n```\n")
 
 
-def race_report(driver: Path, pit: Path, seeds: list[int], laps: int, *, out: Path | None = None,
+def race_report(driver: Path, pit: Path, seeds: list[int], laps: int | None, *, out: Path | None = None,
                 gif: Path | None = None, figures=None, mode: str = "physical", table: Path | None = None,
                 **report_options) -> tuple[race_eval.RaceReport, str]:
     """(report, text): hierarchical_report, and with `out` its files and plots, with `gif` the pit-lap GIF
-    (both drawn by `figures`; none without it). report.about["gif"] describes the GIF when one was written."""
-    pair, tables = load_pair(driver, pit), resolve_tables(table, pit, mode)
-    report = hierarchical_report(driver, pit, seeds, laps, mode=mode, table=table, pair=pair, tables=tables,
-                                 **report_options)
+    (both drawn by `figures`; none without it). report.about["gif"] describes the GIF when one was written.
+    A strategist of the stint race (compounds, fuel, safety cars) races its own lineup (race.stint_report).
+    laps None: the strategist's race's (10 for a lap-table strategist)."""
+    pair = load_pair(driver, pit, stints_ok=True)
+    if is_stint_pit(pair.pit_meta):
+        from jaxrace.race import stint_report
+
+        for name in ("versus", "human"):
+            if report_options.get(name) is not None:
+                raise ConfigError(f"{name} belongs to the lap-table strategist's report, not yet to a stint one")
+        if table is not None or gif is not None:
+            raise ConfigError("a stint strategist's report plans on its own race: no lap table, and no GIF yet")
+        report = stint_report.stint_report(pair, pit, seeds, laps, mode=mode, sc_rate=report_options.get("sc_rate"))
+        report = report.with_about(driver=str(driver) + ".npz")
+    else:
+        tables = resolve_tables(table, pit, mode)
+        options = {**report_options, "sc_rate": report_options.get("sc_rate") or 0.0}
+        laps = 10 if laps is None else laps
+        report = hierarchical_report(driver, pit, seeds, laps, mode=mode, table=table, pair=pair, tables=tables,
+                                     **options)
     text = report_text(report)
     if out is not None:
         write_report_files(out, report, text)

@@ -21,10 +21,12 @@ from flax import struct
 
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import PitMLP, ResetLSTM, box_state_input, to_env_action
+from jaxrace.race import pit_wall
 from jaxrace.sim import expert
 from jaxrace.sim.env import RaceEnv
 from jaxrace.sim.observe import strategist_obs
-from jaxrace.sim.race import positions
+from jaxrace.sim.race import draw_safety_car, positions
+from jaxrace.sim.stints import StintConfig
 from jaxrace.sim.wrappers import ActionRepeat
 
 LEARNED, THRESHOLD, PLAN = 0, 1, 2
@@ -69,6 +71,7 @@ class RaceLog:
     lap_time: jax.Array  # s, line to line (the first from the standing start)
     fuel_at_line: jax.Array  # level when the lap was completed
     tire_at_line: jax.Array
+    compound: jax.Array  # int: the set (index into sim.resources.COMPOUNDS) the lap ended on
     pitted: jax.Array  # bool: a stop was served in this lap
     box_called: jax.Array  # bool: the strategist called the car in at this lap's decision point
     laps_done: jax.Array  # (C,)
@@ -81,6 +84,9 @@ class RaceLog:
     position: jax.Array  # (C,) at the end (finishers by finish time, then by distance)
     progress: jax.Array  # (C,) m
     decisions: jax.Array  # () decisions taken until the race was over
+    sc_start: jax.Array  # (C,) first lap (0-based) under the safety car (sim.race.NO_SAFETY_CAR: none came out)
+    sc_end: jax.Array  # (C,) the lap after its last
+    sc_violation_s: jax.Array  # (C,) s driven above the safety car's delta
     trace: dict  # (K, C) every `trace_every` decisions: race_time, fuel, tire, progress, speed, pit_served
     # With make_race(snapshots=M): car, resources and race state at each decision of one chosen lap (M, C, ...)
     # and how many were kept, enough to re-render that lap at any size afterwards (jaxrace.race_gif).
@@ -103,15 +109,21 @@ def box_decision(strategy: PitStrategy, obs, laps_done, pit_net: PitMLP | None, 
 
 def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decisions: int, actor=None,
               pit_net: PitMLP | None = None, pit_obs_dim: int = 3, trace_every: int = 10, expert_pace: float = 1.0,
-              snapshots: int = 0):
+              snapshots: int = 0, stint: StintConfig | None = None, stint_policy=None):
     """race(track, params, strategy, actor_params, pit_params, track_id) -> RaceLog, pure (jit/vmap it).
 
     drivers: one of DRIVERS per car (static). max_decisions: the race's allowance, shared out by lap: the race is
     over (timed out) once the leader has taken (laps done + 1) x max_decisions / laps decisions. snapshots: keep
     the states of up to this many decisions of lap `snapshot_lap` (0-based, car 0's lap in progress) for a video.
-    strategy: a PitStrategy with a leading car axis. With frames on, pass `track_id` into a pool whose maps are
-    in `params.textures` (see `RaceEnv.with_track_pool`): a race batch then shares one copy of each map instead of
-    carrying its own.
+    strategy: a PitStrategy with a leading car axis. sc_key: the key of the race's safety-car draw (at
+    params.race.sc_rate; None: the env's reset draw, the same on every track). With frames on, pass `track_id`
+    into a pool whose maps are in `params.textures` (see `RaceEnv.with_track_pool`): a race batch then shares one
+    copy of each map instead of carrying its own.
+
+    stint, stint_policy: a strategist of the stint race (sim.stints) decides every car's stops instead of
+    `strategy`: the start set and load on the grid, and at each decision point stay out or box with a compound
+    and a fill, read through the pit wall (race.pit_wall). stint_policy(pit_params, obs (13,), state) -> action
+    (e.g. the stint MLP's argmax, the expectimax table, a plan); stint.race_laps must be `laps`.
     """
     num_cars = env.config.num_cars
     if len(drivers) != num_cars or any(d not in DRIVERS for d in drivers):
@@ -121,20 +133,35 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
         raise ValueError("a learned driver needs the actor network")
     if learned_cars and not env.config.frame_size:
         raise ValueError("a learned driver needs frames: EnvConfig.frame_size > 0")
+    if stint is not None and (stint.race_laps != laps or stint_policy is None):
+        raise ValueError(f"a stint strategist needs stint_policy and a StintConfig of the race's {laps} laps, "
+                         f"got race_laps {stint.race_laps}")
     stepper = ActionRepeat(env, repeat)
     chunks = int(math.ceil(max_decisions / trace_every))
     lap_allowance = int(math.ceil(max_decisions / laps))  # decisions a lap may take on average, cumulatively
     resource_mode = env.config.resource_mode
 
     def race(track, params, strategy: PitStrategy, actor_params=None, pit_params=None, track_id=None,
-             snapshot_lap=0) -> RaceLog:
+             snapshot_lap=0, sc_key=None) -> RaceLog:
         params = params.replace(race=params.race.replace(num_laps=laps, max_steps=chunks * trace_every * repeat + 1))
         _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params, track_id)
+        if sc_key is not None:  # this race's own safety-car draw (every strategy raced with the key sees it)
+            start, end = draw_safety_car(sc_key, params.race)
+            state = state.replace(race=state.race.replace(sc_start=jnp.full_like(state.race.sc_start, start),
+                                                          sc_end=jnp.full_like(state.race.sc_end, end)))
+        wall0 = svc0 = None
+        if stint is not None:  # the grid decision: the start set and load
+            grid_obs, grid_state = pit_wall.grid_view(state, stint)
+            _, compound, fill = pit_wall.service(
+                jax.vmap(stint_policy, in_axes=(None, 0, 0))(pit_params, grid_obs, grid_state), stint)
+            state = state.replace(res=state.res.replace(compound=compound, fuel=fill.astype(state.res.fuel.dtype)))
+            wall0 = pit_wall.start(state.res)
+            svc0 = (jnp.full((num_cars,), -1, jnp.int32), jnp.ones((num_cars,)))
         profile = expert.speed_profile(track, params)
         carry0 = ResetLSTM.initial_carry(len(learned_cars), actor.hidden) if learned_cars else ()
         idx = jnp.asarray(learned_cars, jnp.int32)
 
-        def act(state, obs, carry, box):
+        def act(state, obs, carry, box, svc):
             action = expert.expert_action(state, params, profile, box=box, pace=expert_pace,
                                           resource_mode=resource_mode)
             if learned_cars:
@@ -144,10 +171,13 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
                                                    extra)
                 controls = to_env_action(squashed_gaussian(mean[0], log_std).mode(), box[idx])
                 action = action.at[idx].set(controls)
+            if svc is not None:  # the service the stint strategist's call asks for
+                action = jnp.concatenate([action, svc[0][:, None].astype(action.dtype), svc[1][:, None]], axis=1)
             return action, carry
 
         zeros = jnp.zeros((num_cars, laps))
-        log0 = dict(lap_time=zeros, fuel=zeros, tire=zeros, pitted=zeros.astype(bool), called=zeros.astype(bool))
+        log0 = dict(lap_time=zeros, fuel=zeros, tire=zeros, compound=zeros.astype(jnp.int32),
+                    pitted=zeros.astype(bool), called=zeros.astype(bool))
         trace0 = {name: jnp.zeros((chunks, num_cars)) for name in ("race_time", "fuel", "tire", "progress", "speed")}
         trace0["pit_served"] = jnp.zeros((chunks, num_cars), bool)
         pose = lambda st: {"car": st.car, "res": st.res, "race": st.race}  # noqa: E731
@@ -157,8 +187,8 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
             snap0 = {"states": buffers, "count": jnp.zeros((), jnp.int32)}
 
         def decide(c, _):
-            state, obs, carry, box, done, log, stops_at_line, served_any, n, snap, ref = c
-            action, carry = act(state, obs, carry, box.astype(jnp.float32))
+            state, obs, carry, box, done, log, stops_at_line, served_any, n, snap, ref, wall, svc = c
+            action, carry = act(state, obs, carry, box.astype(jnp.float32), svc)
             obs2, state2, _, done2, info = stepper.step(jax.random.PRNGKey(0), state, action, params)
             # a finished race stays finished
             state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, state2)
@@ -173,14 +203,23 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
                 lap_time=jnp.where(lap_now, race.last_lap_time[:, None], log["lap_time"]),
                 fuel=jnp.where(lap_now, state.res.fuel[:, None], log["fuel"]),
                 tire=jnp.where(lap_now, state.res.tire[:, None], log["tire"]),
+                compound=jnp.where(lap_now, state.res.compound[:, None], log["compound"]),
                 pitted=jnp.where(lap_now, pitted[:, None], log["pitted"]),
                 called=log["called"],
             )
             stops_at_line = jnp.where(info["lap_completed"] & live, race.pit_stops, stops_at_line)
             # the strategist: asked at each pass of the decision point, its call goes out with the next action
             asked = info["decision_point"] & live
-            call = asked & box_decision(strategy, strategist_obs(state, laps, ref), race.laps_done, pit_net,
-                                        pit_params, pit_obs_dim)
+            if stint is None:
+                call = asked & box_decision(strategy, strategist_obs(state, laps, ref), race.laps_done, pit_net,
+                                            pit_params, pit_obs_dim)
+            else:
+                wall = pit_wall.update(wall, state, info, live)
+                stint_obs, lattice = pit_wall.view(state, wall, stint)
+                wants, compound, fill = pit_wall.service(
+                    jax.vmap(stint_policy, in_axes=(None, 0, 0))(pit_params, stint_obs, lattice), stint)
+                call = asked & wants
+                svc = (jnp.where(call, compound, svc[0]), jnp.where(call, fill, svc[1]))
             # the next lap's rates are measured from here, or from the box after a stop (full again)
             moved = asked | (info["pit_served"] & live)
             ref = tuple(jnp.where(moved, now, old) for now, old in
@@ -195,7 +234,8 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
                 states = jax.tree_util.tree_map(lambda buf, x: buf.at[index].set(x, mode="drop"), snap["states"],
                                                 pose(state))
                 snap = {"states": states, "count": jnp.minimum(snap["count"] + keep, snapshots)}
-            return (state, obs, carry, call, done | jnp.all(done2), log, stops_at_line, served_any, n, snap, ref), None
+            return (state, obs, carry, call, done | jnp.all(done2), log, stops_at_line, served_any, n, snap, ref, wall,
+                    svc), None
 
         def chunk(c):
             i, inner, trace = c
@@ -217,16 +257,18 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
         obs = env.observe(state, params)
         inner = (state, obs, carry0, jnp.zeros((num_cars,), bool), jnp.zeros((), bool), log0,
                  jnp.zeros((num_cars,), jnp.int32), jnp.zeros((num_cars,), bool), jnp.zeros((), jnp.int32), snap0,
-                 (state.res.fuel, state.res.tire, state.race.progress))
+                 (state.res.fuel, state.res.tire, state.race.progress), wall0, svc0)
         i, inner, trace = jax.lax.while_loop(running, chunk, (jnp.zeros((), jnp.int32), inner, trace0))
         state, log, n, snap = inner[0], inner[5], inner[8], inner[9]
         race = state.race
         trace["chunks"] = i
         return RaceLog(
-            lap_time=log["lap_time"], fuel_at_line=log["fuel"], tire_at_line=log["tire"], pitted=log["pitted"],
+            lap_time=log["lap_time"], fuel_at_line=log["fuel"], tire_at_line=log["tire"], compound=log["compound"],
+            pitted=log["pitted"],
             box_called=log["called"], laps_done=race.laps_done, race_time=race.race_time,
             pit_time=race.pit_time_total, stops=race.pit_stops, finished=race.finished, crashed=race.crashed,
             stalled=race.stalled, position=positions(race), progress=race.progress, decisions=jnp.max(n),
+            sc_start=race.sc_start, sc_end=race.sc_end, sc_violation_s=race.sc_violation_s,
             trace=trace, snapshots=snap,
         )
 

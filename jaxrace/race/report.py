@@ -23,6 +23,7 @@ from jaxrace.race import evaluate, hierarchy
 from jaxrace.race.hierarchy import PitStrategy
 from jaxrace.sim import render, strategy
 from jaxrace.sim.env import EnvConfig, RaceEnv
+from jaxrace.sim.resources import COMPOUNDS
 
 HIERARCHICAL = "learned driver + learned strategist"
 DP_TRACK = "learned driver + DP plan for the track"
@@ -40,6 +41,7 @@ class Kind:
     THRESHOLD = "threshold"  # one threshold of the sweep
     VERSUS = "versus"  # another driver + strategist pair
     PLAN = "plan"  # a fixed plan (driver validation)
+SC_SEED = 0x5AFE  # the safety-car draws of a report: fold_in(PRNGKey(SC_SEED), track seed)
 TRACE_SECONDS = 0.8  # simulated seconds between the samples of fuel, tire, speed kept for the plots
 DEFAULT_THRESHOLDS = tuple(round(0.1 + 0.05 * i, 2) for i in range(9))  # 0.10 ... 0.50
 
@@ -105,12 +107,14 @@ def max_decisions_for(laps: int, table: strategy.LapTable, dt: float, repeat: in
 def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int, actor=None, actor_params=None,
                  driver_env: dict | None = None, pit_net: PitMLP | None = None, pit_params=None,
                  pit_obs_dim: int = 3, driver_table: strategy.LapTable, expert_table: strategy.LapTable,
-                 table_length_m: float | None = None) -> dict:
+                 table_length_m: float | None = None, sc_rate: float = 0.0) -> dict:
     """RaceLogs (numpy, leading axes (tracks, entries, ...)) for each driver kind: {"learned": ..., "expert": ...},
     entries in the order given within each kind. table_length_m: the mean lap length the driver's table was
-    measured on (for per_track entries)."""
+    measured on (for per_track entries). sc_rate: the chance of a safety car on each lap it may start on
+    (sim.race.RaceParams); a track's draw comes from its seed, so every entry on it meets the same one."""
     pool = held_out_pool(seeds, track_cfg)
     ids = jnp.arange(len(seeds))
+    sc_keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(SC_SEED), s))(jnp.asarray(list(seeds)))
     if any(e.per_track for e in entries) and table_length_m is None:
         raise ValueError("a per-track DP entry needs the table's lap length (table_length_m)")
     config = strategy.StrategyConfig(race_laps=laps)
@@ -137,6 +141,7 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
         else:  # the expert drives at its calibrated rate, a decision every physics step, and needs no frames
             env, repeat, table = race_env(track_cfg, mode), 1, expert_table
         params = env.default_params()
+        params = params.replace(race=params.race.replace(sc_rate=sc_rate))
         if env.config.frame_size:
             maps = jax.jit(render.build_textures, static_argnums=(1, 2))(pool, track_cfg, env.config.render_config)
             params = params.replace(textures=maps)
@@ -150,7 +155,7 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
         def one(i, strat, params, actor_params, pit_params, race=race):
             track = jax.tree_util.tree_map(lambda x: x[i], pool)
             car_axis = jax.tree_util.tree_map(lambda x: x[None], strat)
-            return race(track, params, car_axis, actor_params, pit_params, i)
+            return race(track, params, car_axis, actor_params, pit_params, i, sc_key=sc_keys[i])
 
         program = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0, None, None, None)),
                                    in_axes=(0, 0, None, None, None)))
@@ -197,6 +202,8 @@ class LapRow:
     tire: float
     pit: bool
     box_called: bool
+    safety_car: bool = False  # the lap was run under the safety car
+    compound: str = "medium"  # the set the lap ended on
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -216,6 +223,8 @@ class RaceRecord:
     race_time_s: float
     laps: tuple[LapRow, ...]
     trace: dict | None = None  # fuel, tire, speed ... over the race (the plots' data), kept for some races
+    safety_car_laps: tuple[int, ...] = ()  # 1-based laps of the race under the safety car
+    sc_violation_s: float = 0.0  # s the car drove above the safety car's delta
 
     def to_dict(self, traces: bool = True) -> dict:
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("laps", "trace")}
@@ -322,10 +331,13 @@ class RaceReport:
 def race_record(log, t: int, e: int, laps: int, seed: int) -> RaceRecord:
     """One race of car 0 of the log: the paper's Table 1 rows and the totals."""
     done = int(log.laps_done[t, e, 0])
+    start, end = int(log.sc_start[t, e, 0]), int(log.sc_end[t, e, 0])
+    under = tuple(k + 1 for k in range(laps) if start <= k < end)
     rows = tuple(LapRow(lap=k + 1, lap_time_s=round(float(log.lap_time[t, e, 0, k]), 3),
                         fuel=round(float(log.fuel_at_line[t, e, 0, k]), 4),
                         tire=round(float(log.tire_at_line[t, e, 0, k]), 4),
-                        pit=bool(log.pitted[t, e, 0, k]), box_called=bool(log.box_called[t, e, 0, k]))
+                        pit=bool(log.pitted[t, e, 0, k]), box_called=bool(log.box_called[t, e, 0, k]),
+                        safety_car=k + 1 in under, compound=COMPOUNDS[int(log.compound[t, e, 0, k])])
                  for k in range(min(done, laps)))
     finished = bool(log.finished[t, e, 0])
     total = float(log.race_time[t, e, 0])
@@ -340,6 +352,8 @@ def race_record(log, t: int, e: int, laps: int, seed: int) -> RaceRecord:
         laps_done=done,
         race_time_s=round(total, 3),
         laps=rows,
+        safety_car_laps=under,
+        sc_violation_s=round(float(log.sc_violation_s[t, e, 0]), 3),
     )
 
 
@@ -415,11 +429,15 @@ def targets(rows: list[EntryResult], vs: dict) -> Targets:
 def lap_table_text(name: str, race: RaceRecord) -> str:
     """The paper's Table 1 for one race."""
     lines = [f"{name}  [track {race.seed}]",
-             "  lap   lap time    fuel    tire   pit"]
+             "  lap   lap time    fuel    tire   pit   tyres" + ("   safety car" if race.safety_car_laps else "")]
     for r in race.laps:
         pit = "yes" if r.pit else "no"
+        sc = "   out" if r.safety_car else ""
         lines.append(f"  {r.lap:>3}   {r.lap_time_s:7.2f} s  {100 * r.fuel:5.1f}%  "
-                     f"{100 * r.tire:5.1f}%   {pit}")
+                     f"{100 * r.tire:5.1f}%   {pit:<3}   {r.compound:<6}{sc}")
+    if race.safety_car_laps:
+        lines.append(f"  safety car on laps {race.safety_car_laps[0]}-{race.safety_car_laps[-1]}: "
+                     f"{race.sc_violation_s:.2f} s above the delta")
     if race.t_total_s is not None:
         lines.append(f"  T_total {race.t_total_s:.2f} s = T_drive {race.t_drive_s:.2f} s + T_pit "
                      f"{race.t_pit_s:.2f} s ({race.stops} stops)")
@@ -432,7 +450,7 @@ def ranking_text(report: RaceReport) -> str:
     n = len(report.seeds)
     many = n > 1
     head = f"ranking on {n} track{'s' if many else ''} x {report.laps} laps (T_total, simulated s)"
-    lines = [head, f"  {'#':>2}  {'entry':<40} {'finished':>8}  {'T_total':>18}  {'stops':>5}  {'vs hierarchical':>16}"]
+    lines = [head, f"  {'#':>2}  {'entry':<48} {'finished':>8}  {'T_total':>18}  {'stops':>5}  {'vs hierarchical':>16}"]
     vs = report.vs_hierarchical or {}
     for name in report.ranking:
         row = next(r for r in report.entries if r.name == name)
@@ -443,10 +461,10 @@ def ranking_text(report: RaceReport) -> str:
             total = f"{mean:8.2f} +- {ci:5.2f}" if (many and ci is not None) else f"{mean:8.2f}"
         delta = vs.get(name)
         d = "" if delta is None or delta.mean_diff_s is None else f"{delta.mean_diff_s:+8.2f} s"
-        lines.append(f"  {row.rank:>2}  {name:<40} {row.finished:>4}/{n:<3}  {total:>18}  "
+        lines.append(f"  {row.rank:>2}  {name:<48} {row.finished:>4}/{n:<3}  {total:>18}  "
                      f"{row.stops_mean:5.2f}  {d:>16}")
     t = report.targets
-    if t:
+    if t and "stint_race" not in report.about:  # the lap-table targets; a stint lineup has no DP plan
         gap = "n/a" if t.gap_to_dp_pct is None else f"{t.gap_to_dp_pct:+.2f} %"
         if t.gap_to_track_dp_pct is not None:
             lines.append(f"  hierarchical vs learned driver + DP plan for the track: {t.gap_to_track_dp_pct:+.2f} %")

@@ -127,7 +127,7 @@ _NON_NEGATIVE = {
     ),
     "race": (
         "pit_time", "refuel_time", "tyre_change_time", "decision_distance", "off_track_limit", "stall_speed",
-        "grid_spacing", "progress_reward", "time_cost", "off_track_cost", "crash_cost",
+        "grid_spacing", "progress_reward", "time_cost", "off_track_cost", "crash_cost", "delta_cost",
     ),
 }
 
@@ -237,6 +237,7 @@ class RaceEnv:
         return (
             "speed", "lateral", "heading_sin", "heading_cos", *look, "fuel", "tire", "grip", "on_grass",
             "in_pit_section", "box_pending", "in_pit_lane", "to_pit_box", "lap_fraction", "laps_left", "steer",
+            "safety_car",
         )
 
     @property
@@ -388,6 +389,7 @@ class RaceEnv:
             - rp.time_cost * ev["clock_delta"]
             - rp.off_track_cost * rp.dt * off_track
             - rp.crash_cost * ev["crashed_now"]
+            - rp.delta_cost * rp.dt * ev["delta_excess"]
         )
         out = race.finished | race.crashed | race.stalled
         terminated = jnp.all(out)
@@ -454,6 +456,7 @@ class RaceEnv:
                         jnp.mod(race.progress, track.length) / track.length,
                         (num_laps - race.laps_done) / num_laps,
                         car.steer / jnp.maximum(params.car.max_steer, 1e-6),
+                        safety_car_out(race).astype(jnp.float32),
                     ],
                     axis=-1,
                 ),

@@ -50,6 +50,9 @@ class RaceParams:
     sc_max_laps: int = 3
     sc_delta_speed: float = 20.0  # m/s
     sc_stop_share: float = 0.35
+    # driver reward: per second, per m/s above the delta under the safety car. Progress pays progress_reward
+    # per metre, so a car 1 m/s over the delta earns 0.1 a second more: the cost is three times that
+    delta_cost: float = 0.3
 
 
 @struct.dataclass
@@ -200,8 +203,8 @@ def advance(
     decision = crossed(track, race.progress, progress, track.pit_start - params.decision_distance) & active
     into_lap = progress - laps_done.astype(progress.dtype) * track.length
     settled = (laps_done > race.sc_start) | (into_lap > DELTA_GRACE)
-    over_delta = (safety_car_out(race) & settled & active
-                  & (speed_after > params.sc_delta_speed + DELTA_TOLERANCE))
+    under_delta_rule = safety_car_out(race) & settled & active
+    over_delta = under_delta_rule & (speed_after > params.sc_delta_speed + DELTA_TOLERANCE)
     new_race = race.replace(
         progress=progress,
         s=s_new,
@@ -231,6 +234,7 @@ def advance(
         decision_point=decision,
         clock_delta=race_time - clock_before,
         crashed_now=crashed_now,
+        delta_excess=jnp.where(under_delta_rule, jnp.maximum(speed_after - params.sc_delta_speed, 0.0), 0.0),
     )
     return new_race, events
 

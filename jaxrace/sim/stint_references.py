@@ -221,7 +221,7 @@ def plan_policy(plan: Plan, config: S.StintConfig, sc_window: int = 0):
         sc = state.sc_mask[jnp.clip(lap, 0, n - 1)]
         stint = jnp.minimum(planned(i + 1), n - 1) - lap  # green laps to the stop after, if boxing now
         early_fill, covered = S.cover_fill(2 * stint, config)
-        early = sc & (due > lap) & (due - lap <= sc_window) & covered
+        early = sc & (due > lap) & (due < n) & (due - lap <= sc_window) & covered  # due == n: no stop left
         fill = jnp.where(early, early_fill, plan.fills[jnp.clip(i + 1, 0, MAX_STOPS)])
         stop = 1 + plan.compounds[jnp.clip(i + 1, 0, MAX_STOPS)] * n_fill + fill
         start = 1 + plan.compounds[0] * n_fill + plan.fills[0]
@@ -308,6 +308,8 @@ def search_open_loop(params, config, sc_laps, top: int = 256, windows=(1, 2, 3, 
     order = np.argsort(nominal, kind="stable")
     shortlist = take(plans, order[:top])
     worst_ids = np.flatnonzero(sensible)[np.argsort(-nominal[sensible], kind="stable")[:top]]
+    if not len(worst_ids):  # a race too short for any sensible plan: the worst of the best ones stands in
+        worst_ids = order[:top][-1:]
     worst_list = take(plans, worst_ids)
 
     times = plans_t_total(shortlist, params, config, sc_laps)

@@ -204,6 +204,12 @@ def default_params(**overrides) -> StintParams:
     return params
 
 
+def params_from_dict(fields: dict) -> StintParams:
+    """Validated StintParams from plain numbers (e.g. the "params" of a fit, race.stint_fit); missing fields
+    take the default race's value, unknown ones are refused."""
+    return default_params(**{name: tuple(v) if isinstance(v, list) else v for name, v in fields.items()})
+
+
 def validate(params: StintParams) -> None:
     """Host-side check of concrete values (not under jit): shapes, finite, in range. Raises ConfigError."""
     for field in dataclasses.fields(params):

@@ -168,3 +168,35 @@ class RandomStart:
 
     def step(self, key, state, action, params):
         return self.env.step(key, state, action, params)
+
+
+class SafetyCarLaps:
+    """With probability `share`, an episode has the safety car out for one of its first two laps (each as
+    likely), the delta applying as in a race (sim.race: from DELTA_GRACE m into the lap).
+
+    A race's safety car comes out from its second lap at the earliest, and a training episode is a lap or two,
+    often started mid-lap: without this the driver would never see the flag before racing under it.
+    """
+
+    def __init__(self, env, share: float = 0.2):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"SafetyCarLaps.share must be in [0, 1], got {share}")
+        self.env, self.share = env, share
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, key, params):
+        k_env, k_use, k_lap = jax.random.split(key, 3)
+        _, state = self.env.reset(k_env, params)
+        race = state.race
+        start = jax.random.randint(k_lap, (), 0, 2)
+        out = jax.random.uniform(k_use) < self.share
+        sc_start = jnp.where(out, start, race.sc_start).astype(race.sc_start.dtype)
+        sc_end = jnp.where(out, start + 1, race.sc_end).astype(race.sc_end.dtype)
+        state = state.replace(race=race.replace(sc_start=jnp.broadcast_to(sc_start, race.sc_start.shape),
+                                                sc_end=jnp.broadcast_to(sc_end, race.sc_end.shape)))
+        return self.env.observe(state, params), state
+
+    def step(self, key, state, action, params):
+        return self.env.step(key, state, action, params)

@@ -154,6 +154,10 @@ def write_race_lap_times(path, report: RaceReport, track_index: int = 0) -> None
         pits = [(r.lap, r.lap_time_s) for r in race.laps if r.pit]
         if pits:
             ax.plot(*zip(*pits), marker=marker, ls="none", color=line.get_color(), ms=9)
+    under = sorted({lap for row in report.main_entries for lap in row.races[track_index].safety_car_laps})
+    if under:  # one draw per track: every entry met the same safety car
+        ax.axvspan(under[0] - 0.5, under[-1] + 0.5, color="gold", alpha=0.25, lw=0,
+                   label=f"safety car (laps {under[0]}-{under[-1]})")
     ax.set_xlabel("lap")
     ax.set_ylabel("lap time (s, simulated; a stop adds the 15 s pit time)")
     ax.set_title(f"Lap times, track {seed}, {report.laps} laps (filled marker = pit stop in that lap)", fontsize=10)

@@ -14,6 +14,7 @@ from jaxrace.io import export
 from jaxrace.learn.artifacts import driver_metadata
 from jaxrace.learn.networks import DriverActor, PitMLP, ResetLSTM
 from jaxrace.learn.presets import driver_preset
+from jaxrace.sim.stints import StintConfig
 
 TINY = driver_preset("tiny")
 SEED = 1000
@@ -31,6 +32,13 @@ def exports(tmp_path_factory):
     export.save_params(out / "pit", pit.init(jax.random.PRNGKey(1), jnp.zeros((3,))), {
         "layer": "pit", "network": {"class": "PitMLP", "hidden": [8], "obs_dim": 3, "n_actions": 2},
         "config": {"env": {"reward_mode": "race_time"}}})
+    stint = StintConfig(race_laps=3)
+    pit16 = PitMLP(hidden=(8,), n_actions=stint.num_actions)
+    export.save_params(out / "stint_pit", pit16.init(jax.random.PRNGKey(2), jnp.zeros((stint.obs_dim,))), {
+        "layer": "pit", "network": {"class": "PitMLP", "hidden": [8], "obs_dim": stint.obs_dim,
+                                    "n_actions": stint.num_actions},
+        "config": {"stint": export.config_to_dict(stint)},
+        "stint_params": {"sc_rate": 0.5, "lane_loss_s": 17.1, "refuel_s": 20.0}})
     return out
 
 
@@ -105,10 +113,49 @@ def test_human_laps_beside_the_model(exports, tmp_path, capsys):
     ["--gif", "race.png"],
     ["--thresholds", "1.5"],
     ["--seeds", "9-3"],
+    ["--sc-rate", "-0.1"],
+    ["--sc-rate", "1.5"],
+    ["--sc-rate", "0.5", "--cars", "2"],
+    ["--safety-car"],
 ])
 def test_bad_input_exits_2(exports, extra, capsys):
     assert cli.main(_race(exports, *extra)) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_a_safety_car_race_marks_its_laps_and_every_entry_meets_the_same_one(exports, capsys):
+    # rate 1: out from the first lap it may start on (the second), cut at the flag of a 3-lap race
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "3", "--thresholds", "0.3", "--sc-rate", "1")) == 0
+    text = capsys.readouterr().out
+    assert "safety car on laps 2-3" in text and "   out" in text
+    assert cli.main(_race(exports, "--seed", str(SEED), "--laps", "3", "--thresholds", "0.3", "--sc-rate", "1",
+                          "--json")) == 0
+    report = _json(capsys)
+    assert report["sc_rate"] == 1.0
+    assert {tuple(e["races"][0]["safety_car_laps"]) for e in report["entries"]} == {(2, 3)}
+    expert = next(e for e in report["entries"] if e["name"].startswith("expert"))
+    race = expert["races"][0]
+    assert race["outcome"] == "finished" and race["sc_violation_s"] == 0.0  # the expert keeps the delta
+    laps = race["laps"]
+    assert [r["safety_car"] for r in laps] == [False, True, True]
+    assert laps[1]["lap_time_s"] > laps[0]["lap_time_s"]  # a lap at the delta is slower than the grid lap
+
+
+def test_a_stint_strategist_races_its_lineup_with_compounds_fuel_and_the_safety_car(exports, capsys):
+    args = ["race", "--driver", str(exports / "driver.npz"), "--pit", str(exports / "stint_pit.npz"), "--seed",
+            str(SEED), "--sc-rate", "1", "--json"]
+    assert cli.main(args) == 0
+    report = _json(capsys)
+    assert report["laps"] == 3 and report["stint_race"]["refuel_time"] == 20.0  # the strategist's race
+    kinds = [e["kind"] for e in report["entries"]]
+    assert kinds == ["hierarchical", "expectimax", "best_fixed_rule", "open_loop_plan", "open_loop_plan_sc_box",
+                     "expert"]
+    expert = report["entries"][-1]["races"][0]
+    assert expert["outcome"] == "finished" and expert["safety_car_laps"] == [2, 3]
+    assert expert["t_total_s"] == pytest.approx(sum(r["lap_time_s"] for r in expert["laps"]), abs=0.01)
+    assert {r["compound"] for r in expert["laps"]} <= {"soft", "medium", "hard"}
+    assert cli.main(args[:-1] + ["--laps", "5"]) == 2  # the strategist plans 3 laps
+    assert "3-lap race" in capsys.readouterr().err
 
 
 def test_bad_exports_and_human_file(exports, tmp_path, capsys):

@@ -113,3 +113,38 @@ def test_the_hud_flags_the_safety_car():
 def test_bad_safety_car_params_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         validate_params(with_race(EnvParams(), **{field: value}))
+
+
+def test_the_reward_costs_each_m_s_above_the_delta_and_the_features_flag_it():
+    params = with_race(PARAMS, sc_delta_speed=10.0)
+    state = sc_state(params, start=0, end=3)
+    # the car well into lap 0 (past the grace distance) at 25 m/s: 15 m/s over the delta
+    race = state.race.replace(progress=state.race.progress + 400.0)
+    state = state.replace(race=race, car=state.car.replace(speed=jnp.full_like(state.car.speed, 25.0)))
+    green = state.replace(race=race.replace(sc_start=jnp.full_like(race.sc_start, NO_SAFETY_CAR),
+                                            sc_end=jnp.full_like(race.sc_end, NO_SAFETY_CAR)))
+    coast = jnp.zeros((ENV.num_cars, 4))
+    step = jax.jit(ENV.step)
+    obs_sc, after_sc, reward_sc, _, _ = step(KEY, state, coast, params)
+    obs_green, _, reward_green, _, _ = step(KEY, green, coast, params)
+    speed = float(after_sc.car.speed[0])
+    expected = params.race.delta_cost * params.race.dt * (speed - 10.0)
+    np.testing.assert_allclose(float(reward_green[0] - reward_sc[0]), expected, rtol=1e-3)
+    flag = ENV.feature_names().index("safety_car")
+    assert obs_sc.features[0, flag] == 1.0 and obs_green.features[0, flag] == 0.0
+
+
+def test_training_episodes_get_a_safety_car_lap_at_the_share_asked():
+    from jaxrace.sim.wrappers import SafetyCarLaps
+
+    keys = jax.random.split(KEY, 400)
+    always = jax.vmap(lambda k: SafetyCarLaps(ENV, 1.0).reset(k, PARAMS)[1].race)(keys)
+    start, end = np.asarray(always.sc_start[:, 0]), np.asarray(always.sc_end[:, 0])
+    assert set(start.tolist()) == {0, 1} and np.all(end == start + 1)
+    some = jax.vmap(lambda k: SafetyCarLaps(ENV, 0.25).reset(k, PARAMS)[1].race)(keys)
+    share = float(np.mean(np.asarray(some.sc_start[:, 0]) != NO_SAFETY_CAR))
+    assert abs(share - 0.25) < 0.07
+    again = jax.vmap(lambda k: SafetyCarLaps(ENV, 0.25).reset(k, PARAMS)[1].race)(keys)
+    np.testing.assert_array_equal(np.asarray(some.sc_start), np.asarray(again.sc_start))
+    with pytest.raises(ValueError, match="share"):
+        SafetyCarLaps(ENV, 1.5)

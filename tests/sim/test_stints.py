@@ -365,3 +365,14 @@ def test_open_loop_plans_race_as_enumerated():
     assert float(R.expectimax(calm, SMALL).value) == pytest.approx(float(
         jnp.min(R.plans_t_total(plans, calm, SMALL, green, batch_size=512))), abs=1e-2)
     assert cliff_laps.shape == stops.shape == shortest.shape and shortest.min() >= 1 and shortest.max() <= 4
+
+
+def test_the_sc_window_brings_forward_only_a_stop_the_plan_has():
+    # one stop on lap 3 (0-based) of 8. After it no stop is left: a SC on laps 6-7, within the window of the
+    # race's end, must not conjure one (it did: "no stop" was read as a stop due on lap 8)
+    plan = R.Plan(stop_laps=jnp.full((R.MAX_STOPS,), SMALL.race_laps).at[0].set(3),
+                  compounds=jnp.full((R.MAX_STOPS + 1,), 1), fills=jnp.full((R.MAX_STOPS + 1,), 2))
+    sc = jnp.zeros((SMALL.race_laps,), jnp.int32).at[6].set(1).at[7].set(2)
+    stats = S.evaluate_sc(R.plan_policy(plan, SMALL, sc_window=2), SMALL_PARAMS, SMALL, sc[None])
+    boxed = np.asarray(stats.actions[0, 1:]) > 0
+    assert boxed.tolist() == [False, False, False, True, False, False, False, False]

@@ -1,0 +1,73 @@
+"""The stint race fitted to the full environment: per-compound lap tables measured with a driver, and the fit.
+
+    .venv/bin/python experiments/stint_fit.py [--driver D.npz] [--tracks 8] [--out DIR]
+
+Measures a lap table per compound (soft, medium, hard; fresh sets at every grid point, lap 2 of a race from
+the grid, race.calibrate) with the scripted expert or a driver export on the same tracks, fits the stint
+model's terms to them (race.stint_fit), and writes DIR/fit.json (the fitted StintParams, tank laps, the
+residuals, the race parameters they were measured under) and DIR/table_<compound>.json. The stops are priced
+as the stint race's defaults (a 20 s stop + the lane's driving, 42 s a tank refuelling, 4 s for the tyres),
+the full env's RaceParams refuel_time and tyre_change_time, so that a stop's cost grows with the fuel added.
+`experiments/strategy_spread.py --params DIR/fit.json` then measures how much strategy matters in that race.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+
+import numpy as np
+
+from jaxrace.race import stint_fit
+from jaxrace.sim import stints
+from jaxrace.sim.env import EnvConfig, RaceEnv
+from jaxrace.sim.resources import COMPOUNDS
+
+OUT = pathlib.Path(__file__).parent / "results" / "stint_fit"
+STOPS = {"pit_time": 20.0, "refuel_time": 42.0, "tyre_change_time": 4.0, "sc_rate": 0.058, "sc_stop_share": 0.3}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--driver", default=None, help="driver export (default: the scripted expert)")
+    parser.add_argument("--tracks", type=int, default=8, help="tracks the tables are averaged over (default 8)")
+    parser.add_argument("--seed", type=int, default=1000, help="key seed of the track pool (default 1000)")
+    parser.add_argument("--out", type=pathlib.Path, default=OUT / "expert", help="folder for fit.json and tables")
+    args = parser.parse_args(argv)
+
+    start = time.perf_counter()
+    # measured in the plain race (no safety car, a stop's service free: the pit-lane loss is the driving alone);
+    # the stops are priced in the fit
+    tables = stint_fit.measure_compounds(tracks=args.tracks, seed=args.seed, driver=args.driver)
+    sc_lap = stint_fit.sc_lap_seconds(tracks=args.tracks, seed=args.seed)
+    params = RaceEnv(EnvConfig()).default_params(**STOPS)
+    fit = stint_fit.fit(tables, params.race, params.resources, sc_lap)
+    wall = time.perf_counter() - start
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    for c, table in tables.items():
+        (args.out / f"table_{c}.json").write_text(json.dumps(table, indent=1) + "\n")
+    report = {"driver": args.driver or "expert", "tracks": args.tracks, "seed": args.seed, "race": STOPS,
+              "sc_lap_s": sc_lap, **fit.to_dict(), "wall_s": wall}
+    (args.out / "fit.json").write_text(json.dumps(report, indent=1) + "\n")
+
+    p = fit.params
+    print(f"stint_fit: {report['driver']}, {args.tracks} tracks (seed {args.seed}), wall {wall:.0f} s")
+    for i, c in enumerate(COMPOUNDS):
+        done = np.mean(tables[c]["completed_fraction"])
+        print(f"  {c:<6} pace +{float(p.pace_s[i]):.2f} s, deg {float(p.deg_s[i]):.2f} s per unit wear, cliff below "
+              f"{float(p.cliff[i]):.2f}, wear {float(p.wear_per_lap[i]):.3f} a lap | fit RMS {fit.rms_s[c]:.3f} s, "
+              f"worst {fit.worst_s[c]:.3f} s | {100 * done:.0f} % of grid laps completed")
+    print(f"  base lap {float(p.base_lap_s):.2f} s, cliff +{float(p.cliff_s):.2f} s at 0, fuel "
+          f"{float(p.fuel_mass_s):.2f} s a lap per tank, wear x (1 + {float(p.wear_fuel):.2f} x tanks)")
+    print(f"  fuel {fit.fuel_per_lap:.3f} a lap -> tank_laps {fit.tank_laps}; stop lane {float(p.lane_loss_s):.1f} s "
+          f"+ {float(p.refuel_s):.0f} s a tank + {float(p.tyre_change_s):.0f} s; SC lap {float(p.sc_lap_s):.1f} s")
+    stints.validate(p)
+    print(f"wrote {args.out / 'fit.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,155 @@
+"""The stint race (sim.stints) fitted to the full environment: one lap table per tyre compound, measured with
+the scripted expert or a driver export (race.calibrate), and the stint model's lap-time, wear and fuel terms
+fitted to them by least squares; the stop and safety-car terms come from the full env's race parameters.
+
+The stint model is simpler than the physics it stands for, so the fit says how far it is off (RMS and worst
+residual per compound). Two shapes differ on purpose:
+- the physics' cliff is a steep sigmoid at a tyre level; the model's is a quadratic ramp below its cliff level.
+  The ramp's level is chosen per compound from a few candidates around the physical one, by residual;
+- a safety-car lap is timed as the expert's speed plan capped one m/s under the delta (what the expert drives),
+  and uses half a green lap's fuel and wear in the model (its lattice needs that), whatever the car really used.
+The full env's safety car comes at most once a race; the stint race's may come again after one ends. At the
+rates used here that changes little, but the model's expectimax plans for it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxrace.errors import ConfigError, MeasurementError
+from jaxrace.race import calibrate as lap_tables
+from jaxrace.sim import expert, stints
+from jaxrace.sim import track as track_lib
+from jaxrace.sim.env import EnvConfig, RaceEnv
+from jaxrace.sim.resources import COMPOUNDS
+
+CLIFF_OFFSETS = (-0.05, 0.0, 0.05, 0.1, 0.15)  # candidate model cliff levels around the physical one
+
+
+def measure_compounds(fuel_grid=lap_tables.DEFAULT_FUEL, tire_grid=lap_tables.DEFAULT_TIRE, *, tracks: int = 8,
+                      seed: int = 1000, driver=None, race_overrides: dict | None = None) -> dict:
+    """{compound: the `jaxrace calibrate` report of its lap table} (every compound on the same tracks). Measure
+    in a race without a safety car and with free service (refuel_time, tyre_change_time 0): the table's
+    pit-lane loss is then the lane's driving alone, and `fit` prices the stop."""
+    return {c: lap_tables.measure_table(fuel_grid, tire_grid, tracks=tracks, seed=seed, driver=driver, compound=c,
+                                        race_overrides=race_overrides)
+            for c in COMPOUNDS}
+
+
+def sc_lap_seconds(*, tracks: int = 8, seed: int = 1000, race_overrides: dict | None = None) -> float:
+    """Mean over the tracks of a lap at the expert's speed plan capped 1 m/s under the delta (what it drives
+    under a safety car; sim.expert)."""
+    env = RaceEnv(EnvConfig())
+    params = env.default_params(**(race_overrides or {}))
+    pool = track_lib.generate_pool(jax.random.PRNGKey(seed), tracks, env.config.track)
+    cap = params.race.sc_delta_speed - 1.0
+
+    def one(track):
+        v = expert.speed_profile(track, params)  # (N,) at evenly spaced centreline points
+        return jnp.sum((track.length / v.shape[0]) / jnp.minimum(v, cap))
+
+    return float(jnp.mean(jax.jit(jax.vmap(one))(pool)))
+
+
+@dataclasses.dataclass(frozen=True)
+class StintFit:
+    params: stints.StintParams
+    tank_laps: int  # green laps on a full tank (StintConfig.tank_laps), rounded from the measured fuel use
+    fuel_per_lap: float  # measured, mean over every grid point and compound
+    rms_s: dict  # compound -> RMS lap-time residual of the fit (s)
+    worst_s: dict  # compound -> largest |residual| (s)
+
+    def to_dict(self) -> dict:
+        fields = {f.name: np.asarray(getattr(self.params, f.name)).round(4).tolist()
+                  for f in dataclasses.fields(self.params)}
+        return {"params": fields, "tank_laps": self.tank_laps, "fuel_per_lap": round(self.fuel_per_lap, 4),
+                "rms_s": self.rms_s, "worst_s": self.worst_s}
+
+
+def fit(tables: dict, race, resources, sc_lap_s: float, sc_rate: float | None = None) -> StintFit:
+    """StintParams from per-compound lap tables (measure_compounds' reports) and the full env's race and
+    resource parameters (sim.race.RaceParams, sim.resources.ResourceParams)."""
+    missing = [c for c in COMPOUNDS if c not in tables]
+    if missing:
+        raise MeasurementError(f"the stint fit needs a lap table for every compound, missing {missing}")
+    grids = [tables[c]["table"] for c in COMPOUNDS]
+    fuel = np.asarray(grids[0]["fuel_grid"], np.float64)
+    tire = np.asarray(grids[0]["tire_grid"], np.float64)
+    f, y = np.meshgrid(fuel, tire, indexing="ij")
+    laps = [np.asarray(g["lap_time"], np.float64) for g in grids]
+    physical_cliff = [resources.cliff_at + s for s in resources.compound_cliff_shift]
+
+    def design(cliffs):
+        """Rows per (compound, fuel, tire): [one-hot intercepts (3), one-hot (1 - y) (3), ramp^2, fuel]."""
+        rows = []
+        for c in range(len(COMPOUNDS)):
+            ramp = np.maximum(cliffs[c] - y, 0.0) / cliffs[c]
+            block = np.zeros(f.shape + (8,))
+            block[..., c] = 1.0
+            block[..., 3 + c] = 1.0 - y
+            block[..., 6] = ramp ** 2
+            block[..., 7] = f
+            rows.append(block.reshape(-1, 8))
+        return np.concatenate(rows)
+
+    target = np.concatenate([lap.reshape(-1) for lap in laps])
+    best = None
+    for offsets in np.array(np.meshgrid(*[CLIFF_OFFSETS] * len(COMPOUNDS))).T.reshape(-1, len(COMPOUNDS)):
+        cliffs = np.clip(np.asarray(physical_cliff) + offsets, 0.05, 0.9)
+        a = design(cliffs)
+        coef, *_ = np.linalg.lstsq(a, target, rcond=None)
+        coef[3:] = np.maximum(coef[3:], 0.0)  # the model's slopes are >= 0; refit the intercepts under them
+        coef[:3] = np.linalg.lstsq(a[:, :3], target - a[:, 3:] @ coef[3:], rcond=None)[0]
+        error = float(np.sum((a @ coef - target) ** 2))
+        if best is None or error < best[0]:
+            best = (error, cliffs, coef, a @ coef - target)
+    _, cliffs, coef, residual = best
+    residual = residual.reshape(len(COMPOUNDS), -1)
+
+    base = float(coef[:3].min())
+    fuel_used = np.stack([np.asarray(g["fuel_used"], np.float64) for g in grids])
+    tire_used = np.stack([np.asarray(g["tire_used"], np.float64) for g in grids])
+    fuel_per_lap = float(fuel_used.mean())
+    wear, slopes = [], []
+    for c in range(len(COMPOUNDS)):  # wear per lap = w_c (1 + wear_fuel f): a line in f per compound
+        slope, intercept = np.polyfit(f.reshape(-1), tire_used[c].reshape(-1), 1)
+        wear.append(max(intercept, 1e-4))
+        slopes.append(slope / max(intercept, 1e-4))
+    params = stints.default_params(
+        base_lap_s=base, pace_s=tuple(float(x) - base for x in coef[:3]), deg_s=tuple(float(x) for x in coef[3:6]),
+        cliff=tuple(float(x) for x in cliffs), cliff_s=float(coef[6]), fuel_mass_s=float(coef[7]),
+        wear_per_lap=tuple(float(x) for x in wear), wear_fuel=float(max(np.mean(slopes), 0.0)),
+        lane_loss_s=float(race.pit_time) + float(grids[1]["pit_loss"]), refuel_s=float(race.refuel_time),
+        tyre_change_s=float(race.tyre_change_time), sc_stop_share=float(race.sc_stop_share),
+        sc_lap_s=float(sc_lap_s), sc_rate=float(race.sc_rate if sc_rate is None else sc_rate))
+    rms = {c: round(float(np.sqrt(np.mean(residual[i] ** 2))), 3) for i, c in enumerate(COMPOUNDS)}
+    worst = {c: round(float(np.max(np.abs(residual[i]))), 3) for i, c in enumerate(COMPOUNDS)}
+    return StintFit(params, max(1, int(round(1.0 / fuel_per_lap))), fuel_per_lap, rms, worst)
+
+
+def fuel_options_for(tank_laps: int) -> tuple:
+    """Fills of whole laps' fuel from half a tank up to full (the default race's five for an 8-lap tank)."""
+    return tuple(k / tank_laps for k in range(-(-tank_laps // 2), tank_laps + 1))
+
+
+def load_fit(path, config: stints.StintConfig | None = None) -> tuple[stints.StintConfig, stints.StintParams]:
+    """(StintConfig, StintParams) of a fit.json (experiments/stint_fit.py): `config` (default StintConfig())
+    with the fitted tank and its fills, and the fitted params. A file that is not a fit raises ConfigError."""
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no stint fit {path}")
+    try:
+        saved = json.loads(path.read_text())
+        tank = int(saved["tank_laps"])
+        params = stints.params_from_dict(saved["params"])
+    except (ValueError, KeyError, TypeError) as err:  # JSONDecodeError is a ValueError
+        raise ConfigError(f"{path} is not a stint fit: {err}") from None
+    config = stints.StintConfig() if config is None else config
+    return dataclasses.replace(config, tank_laps=tank, fuel_options=fuel_options_for(tank)), params
