@@ -24,13 +24,14 @@ $(VENV)/.installed-%: $(VENV)/bin/python pyproject.toml requirements/constraints
 
 install: $(STAMP)  ## create .venv with the pinned dependency set
 
-train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, into runs/racing (~30 min)
+train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, into runs/racing (~25 min)
 	$(VENV)/bin/jaxrace train all --preset racing --out runs/racing --force
 
-race: $(STAMP)  ## the 10-lap race report of the committed joint pair (and the pair trained apart) against baselines (~1 min)
-	$(VENV)/bin/jaxrace race --driver experiments/pretrained/joint/driver.npz --pit experiments/pretrained/joint/pit.npz \
-		--versus experiments/pretrained/driver.npz,experiments/pretrained/pit.npz --table experiments/pretrained/lap_table.json \
-		--seed 1000 --out runs/race --gif runs/race/pit_lap.gif --force
+race: $(STAMP)  ## the 10-lap race report of the committed racing joint pair (and the pair trained apart) against baselines, a safety car on laps 3-4 (~2 min)
+	$(VENV)/bin/jaxrace race --driver experiments/pretrained/racing/joint/driver.npz --pit experiments/pretrained/racing/joint/pit.npz \
+		--versus experiments/pretrained/racing/driver.npz,experiments/pretrained/racing/pit.npz \
+		--table experiments/pretrained/racing/lap_table.json --seed 1000 --sc-rate 0.1 --out runs/race \
+		--gif runs/race/pit_lap.gif --force
 
 test: $(STAMP)  ## run the default test suite (fast, small configs)
 	$(PY) -m pytest -n 2 --dist loadfile

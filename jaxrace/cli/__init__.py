@@ -132,6 +132,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--safety-car-share", type=float, default=None,
                      help="share of training episodes with the safety car out for one lap, in [0, 1]: the driver "
                      "learns to keep to the delta (default: the preset's, 0)")
+    drv.add_argument("--random-compounds", action="store_true", default=None,
+                     help="training episodes start on a soft, medium or hard set, drawn (default: the preset's; "
+                     "medium only)")
     drv.add_argument("--crash-cost", type=float, default=None,
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
     drv.add_argument("--bc-floor", type=float, default=None,

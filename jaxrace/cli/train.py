@@ -105,7 +105,7 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
                 "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
                 "random_start": "random_start", "random_start_min_speed": "random_start_speed",
                 "crash_cost": "crash_cost", "bc_floor": "bc_floor",
-                "safety_car_share": "safety_car_share"}
+                "safety_car_share": "safety_car_share", "random_compounds": "random_compounds"}
 
 
 def _driver_config(args):

@@ -94,6 +94,9 @@ class DriverConfig:
     # drive a worn set and a light tank too, as the strategist will leave it
     start_fuel: tuple | None = (0.3, 1.0)
     start_tire: tuple | None = (0.05, 1.0)
+    # episodes start on a set drawn from every compound, not only the medium (its grip, wear and HUD colour):
+    # a driver trained on mediums alone crashed on most laps on softs and hards (experiments/results/stint_fit/)
+    random_compounds: bool = False
     # the share of training episodes that start anywhere on the lap at speed (sim.wrappers.RandomStart), not
     # on the grid: every corner is met at racing speed, not only after a clean lap
     random_start: float = 0.0
@@ -251,8 +254,9 @@ class DriverTrainer:
             raise ConfigError("imitation_updates > 0 or bc_coef > 0 needs a teacher to label the env's states")
         self.env, self.teacher = env, teacher
         inner = self.env
-        if config.start_fuel is not None or config.start_tire is not None:
-            inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0))
+        if config.start_fuel is not None or config.start_tire is not None or config.random_compounds:
+            inner = RandomLevels(self.env, config.start_fuel or (1.0, 1.0), config.start_tire or (1.0, 1.0),
+                                 compounds=config.random_compounds)
         if config.random_start > 0:
             inner = RandomStart(inner, config.random_start, speed=(config.random_start_min_speed, 1.0))
         if config.safety_car_share > 0:

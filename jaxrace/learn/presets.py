@@ -21,14 +21,16 @@ def driver_preset(name: str) -> DriverConfig:
     """default: the centreline driver; racing: taught on the min-curvature line, with speed-sensitive steering,
     a gentler braking plan, a wide camera with the car low in the frame (it sees ~88 m ahead) and a teacher that
     plans no faster than it can slow within 80 m, starts anywhere on the lap (some well below racing speed, as
-    out of the grid or the pit lane), and rare stop requests (experiments/results/driver_camera/,
-    make_train_racing/); small: a few minutes; tiny: seconds (tests)."""
+    out of the grid or the pit lane), rare stop requests, and a quarter of its episodes with a safety-car lap to
+    keep the delta on (experiments/results/driver_camera/, make_train_racing/, driver_safety_car/); small: a few
+    minutes; tiny: seconds (tests)."""
     if name == "default":
         return DriverConfig()
     if name == "racing":
         return DriverConfig(teacher_line="min_curvature", teacher_line_margin=3.0, teacher_brake_scale=0.7,
                             steer_grip=1.5, view_metres=110.0, car_row=0.92, teacher_sight=80.0,
-                            random_start=0.5, random_start_min_speed=0.2, box_request_rate=0.005)
+                            random_start=0.5, random_start_min_speed=0.2, box_request_rate=0.005,
+                            safety_car_share=0.25)
     if name == "small":
         return DriverConfig(num_updates=40, imitation_updates=40, track_pool=16)
     if name == "tiny":

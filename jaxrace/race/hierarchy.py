@@ -72,6 +72,7 @@ class RaceLog:
     fuel_at_line: jax.Array  # level when the lap was completed
     tire_at_line: jax.Array
     compound: jax.Array  # int: the set (index into sim.resources.COMPOUNDS) the lap ended on
+    fuel_added: jax.Array  # tanks a stop in this lap put in
     pitted: jax.Array  # bool: a stop was served in this lap
     box_called: jax.Array  # bool: the strategist called the car in at this lap's decision point
     laps_done: jax.Array  # (C,)
@@ -177,7 +178,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
 
         zeros = jnp.zeros((num_cars, laps))
         log0 = dict(lap_time=zeros, fuel=zeros, tire=zeros, compound=zeros.astype(jnp.int32),
-                    pitted=zeros.astype(bool), called=zeros.astype(bool))
+                    pitted=zeros.astype(bool), called=zeros.astype(bool), added=zeros)
         trace0 = {name: jnp.zeros((chunks, num_cars)) for name in ("race_time", "fuel", "tire", "progress", "speed")}
         trace0["pit_served"] = jnp.zeros((chunks, num_cars), bool)
         pose = lambda st: {"car": st.car, "res": st.res, "race": st.race}  # noqa: E731
@@ -188,6 +189,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
 
         def decide(c, _):
             state, obs, carry, box, done, log, stops_at_line, served_any, n, snap, ref, wall, svc = c
+            fuel_before = state.res.fuel
             action, carry = act(state, obs, carry, box.astype(jnp.float32), svc)
             obs2, state2, _, done2, info = stepper.step(jax.random.PRNGKey(0), state, action, params)
             # a finished race stays finished
@@ -206,6 +208,11 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
                 compound=jnp.where(lap_now, state.res.compound[:, None], log["compound"]),
                 pitted=jnp.where(lap_now, pitted[:, None], log["pitted"]),
                 called=log["called"],
+                # the fuel a stop put in, on the lap it was served in (before that lap's line)
+                added=log["added"] + jnp.where(
+                    (info["pit_served"] & live)[:, None]
+                    & (jnp.arange(laps)[None, :] == jnp.clip(race.laps_done, 0, laps - 1)[:, None]),
+                    jnp.maximum(state.res.fuel - fuel_before, 0.0)[:, None], 0.0),
             )
             stops_at_line = jnp.where(info["lap_completed"] & live, race.pit_stops, stops_at_line)
             # the strategist: asked at each pass of the decision point, its call goes out with the next action
@@ -264,7 +271,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
         trace["chunks"] = i
         return RaceLog(
             lap_time=log["lap_time"], fuel_at_line=log["fuel"], tire_at_line=log["tire"], compound=log["compound"],
-            pitted=log["pitted"],
+            fuel_added=log["added"], pitted=log["pitted"],
             box_called=log["called"], laps_done=race.laps_done, race_time=race.race_time,
             pit_time=race.pit_time_total, stops=race.pit_stops, finished=race.finished, crashed=race.crashed,
             stalled=race.stalled, position=positions(race), progress=race.progress, decisions=jnp.max(n),

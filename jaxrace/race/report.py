@@ -204,6 +204,7 @@ class LapRow:
     box_called: bool
     safety_car: bool = False  # the lap was run under the safety car
     compound: str = "medium"  # the set the lap ended on
+    fuel_added: float = 0.0  # tanks the lap's stop put in
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -337,7 +338,8 @@ def race_record(log, t: int, e: int, laps: int, seed: int) -> RaceRecord:
                         fuel=round(float(log.fuel_at_line[t, e, 0, k]), 4),
                         tire=round(float(log.tire_at_line[t, e, 0, k]), 4),
                         pit=bool(log.pitted[t, e, 0, k]), box_called=bool(log.box_called[t, e, 0, k]),
-                        safety_car=k + 1 in under, compound=COMPOUNDS[int(log.compound[t, e, 0, k])])
+                        safety_car=k + 1 in under, compound=COMPOUNDS[int(log.compound[t, e, 0, k])],
+                        fuel_added=round(float(log.fuel_added[t, e, 0, k]), 4))
                  for k in range(min(done, laps)))
     finished = bool(log.finished[t, e, 0])
     total = float(log.race_time[t, e, 0])
@@ -431,10 +433,10 @@ def lap_table_text(name: str, race: RaceRecord) -> str:
     lines = [f"{name}  [track {race.seed}]",
              "  lap   lap time    fuel    tire   pit   tyres" + ("   safety car" if race.safety_car_laps else "")]
     for r in race.laps:
-        pit = "yes" if r.pit else "no"
+        pit = f"+{100 * r.fuel_added:.0f}%" if r.pit else "no"  # a stop shows the fuel it put in
         sc = "   out" if r.safety_car else ""
         lines.append(f"  {r.lap:>3}   {r.lap_time_s:7.2f} s  {100 * r.fuel:5.1f}%  "
-                     f"{100 * r.tire:5.1f}%   {pit:<3}   {r.compound:<6}{sc}")
+                     f"{100 * r.tire:5.1f}%   {pit:<5} {r.compound:<6}{sc}")
     if race.safety_car_laps:
         lines.append(f"  safety car on laps {race.safety_car_laps[0]}-{race.safety_car_laps[-1]}: "
                      f"{race.sc_violation_s:.2f} s above the delta")

@@ -97,26 +97,31 @@ def fit(tables: dict, race, resources, sc_lap_s: float, sc_rate: float | None = 
         return np.concatenate(rows)
 
     target = np.concatenate([lap.reshape(-1) for lap in laps])
+    # grid points no track completed (a worn soft the driver cannot keep on the road) carry a stand-in lap time:
+    # the fit leaves them out
+    done = np.concatenate([np.asarray(tables[c].get("completed_fraction", np.ones(f.shape)), np.float64).reshape(-1)
+                           for c in COMPOUNDS]) > 0
     best = None
     for offsets in np.array(np.meshgrid(*[CLIFF_OFFSETS] * len(COMPOUNDS))).T.reshape(-1, len(COMPOUNDS)):
         cliffs = np.clip(np.asarray(physical_cliff) + offsets, 0.05, 0.9)
         a = design(cliffs)
-        coef, *_ = np.linalg.lstsq(a, target, rcond=None)
+        coef, *_ = np.linalg.lstsq(a[done], target[done], rcond=None)
         coef[3:] = np.maximum(coef[3:], 0.0)  # the model's slopes are >= 0; refit the intercepts under them
-        coef[:3] = np.linalg.lstsq(a[:, :3], target - a[:, 3:] @ coef[3:], rcond=None)[0]
-        error = float(np.sum((a @ coef - target) ** 2))
+        coef[:3] = np.linalg.lstsq(a[done, :3], target[done] - a[done, 3:] @ coef[3:], rcond=None)[0]
+        error = float(np.sum((a[done] @ coef - target[done]) ** 2))
         if best is None or error < best[0]:
             best = (error, cliffs, coef, a @ coef - target)
     _, cliffs, coef, residual = best
-    residual = residual.reshape(len(COMPOUNDS), -1)
+    residual = np.where(done, residual, 0.0).reshape(len(COMPOUNDS), -1)
 
     base = float(coef[:3].min())
     fuel_used = np.stack([np.asarray(g["fuel_used"], np.float64) for g in grids])
     tire_used = np.stack([np.asarray(g["tire_used"], np.float64) for g in grids])
-    fuel_per_lap = float(fuel_used.mean())
+    counted = done.reshape((len(COMPOUNDS),) + f.shape)
+    fuel_per_lap = float(fuel_used[counted].mean())
     wear, slopes = [], []
     for c in range(len(COMPOUNDS)):  # wear per lap = w_c (1 + wear_fuel f): a line in f per compound
-        slope, intercept = np.polyfit(f.reshape(-1), tire_used[c].reshape(-1), 1)
+        slope, intercept = np.polyfit(f[counted[c]], tire_used[c][counted[c]], 1)
         wear.append(max(intercept, 1e-4))
         slopes.append(slope / max(intercept, 1e-4))
     params = stints.default_params(
@@ -126,7 +131,9 @@ def fit(tables: dict, race, resources, sc_lap_s: float, sc_rate: float | None = 
         lane_loss_s=float(race.pit_time) + float(grids[1]["pit_loss"]), refuel_s=float(race.refuel_time),
         tyre_change_s=float(race.tyre_change_time), sc_stop_share=float(race.sc_stop_share),
         sc_lap_s=float(sc_lap_s), sc_rate=float(race.sc_rate if sc_rate is None else sc_rate))
-    rms = {c: round(float(np.sqrt(np.mean(residual[i] ** 2))), 3) for i, c in enumerate(COMPOUNDS)}
+    counted = counted.reshape(len(COMPOUNDS), -1)
+    rms = {c: round(float(np.sqrt(np.sum(residual[i] ** 2) / max(counted[i].sum(), 1))), 3)
+           for i, c in enumerate(COMPOUNDS)}
     worst = {c: round(float(np.max(np.abs(residual[i]))), 3) for i, c in enumerate(COMPOUNDS)}
     return StintFit(params, max(1, int(round(1.0 / fuel_per_lap))), fuel_per_lap, rms, worst)
 

@@ -219,6 +219,11 @@ def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: in
     lap_time = estimate(grid["lap_time"])
     measured = every_track | (valid.any(0))
     lap_time = jnp.where(measured, lap_time, 1.5 * jnp.max(jnp.where(measured, lap_time, 0.0)))
+
+    def use(x):  # a grid point no track completed: the largest use measured (its lap: 1.5x the slowest)
+        x = estimate(x)
+        return jnp.where(measured, x, jnp.max(jnp.where(measured, x, 0.0)))
+
     stop_ok = jnp.isfinite(pit_loss)  # the lap with a stop and the clean lap both completed
     pit_loss = jnp.where(stop_ok, pit_loss, 0.0).sum() / jnp.maximum(stop_ok.sum(), 1)
     pit_loss = jnp.where(stop_ok.any(), pit_loss, jnp.nan)  # nothing measured: the table check refuses it
@@ -226,8 +231,8 @@ def measure_lap_grid(env, params, track_pool, fuel_grid, tire_grid, *, steps: in
         "fuel_grid": fuel_grid,
         "tire_grid": tire_grid,
         "lap_time": lap_time,
-        "fuel_used": estimate(grid["fuel_used"]),
-        "tire_used": estimate(grid["tire_used"]),
+        "fuel_used": use(grid["fuel_used"]),
+        "tire_used": use(grid["tire_used"]),
         "completed": done.mean(0),
         "pit_loss": pit_loss.mean(),
         "pit_time": jnp.asarray(params.race.pit_time),

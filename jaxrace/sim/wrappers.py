@@ -95,8 +95,9 @@ class RandomLevels:
     state the strategist can leave it in (and make a lap table measured with it meaningful).
     """
 
-    def __init__(self, env, fuel=(0.3, 1.0), tire=(0.05, 1.0)):
-        self.env, self.fuel, self.tire = env, tuple(fuel), tuple(tire)
+    def __init__(self, env, fuel=(0.3, 1.0), tire=(0.05, 1.0), compounds: bool = False):
+        """compounds: each car's set is also drawn, uniformly from resources.COMPOUNDS (False: the env's)."""
+        self.env, self.fuel, self.tire, self.compounds = env, tuple(fuel), tuple(tire), compounds
         for name, (lo, hi) in (("fuel", self.fuel), ("tire", self.tire)):
             if not 0.0 <= lo <= hi <= 1.0:
                 raise ValueError(f"RandomLevels {name} range must satisfy 0 <= lo <= hi <= 1, got {(lo, hi)}")
@@ -110,7 +111,11 @@ class RandomLevels:
         shape = state.res.fuel.shape
         fuel = jax.random.uniform(k_fuel, shape, minval=self.fuel[0], maxval=self.fuel[1])
         tire = jax.random.uniform(k_tire, shape, minval=self.tire[0], maxval=self.tire[1])
-        state = state.replace(res=state.res.replace(fuel=fuel, tire=tire))
+        res = state.res.replace(fuel=fuel, tire=tire)
+        if self.compounds:  # its own key, folded off: the levels are drawn exactly as without it
+            drawn = jax.random.randint(jax.random.fold_in(key, 0xC0), shape, 0, len(resources.COMPOUNDS))
+            res = res.replace(compound=drawn.astype(res.compound.dtype))
+        state = state.replace(res=res)
         return self.env.observe(state, params), state
 
     def step(self, key, state, action, params):

@@ -53,6 +53,10 @@ def test_the_plan_sets_the_grid_and_the_stop_serves_its_compound_and_fill():
     assert 0.3 < log.fuel_at_line[0, 0] < 0.5  # started on half a tank
     assert log.fuel_at_line[0, 1] > 0.97  # filled to full in the pit, before the line
     assert log.tire_at_line[0, 1] > 0.97
+    # the stop put in what the tank lacked (more than at lap 1's line, by under a lap's use), on its lap only
+    added, after_lap_1 = log.fuel_added[0], log.fuel_at_line[0, 0]
+    assert 1.0 - after_lap_1 < added[1] < 1.0 - after_lap_1 + 0.25
+    assert added[[0, 2, 3]].sum() == 0.0
 
 
 def test_under_a_safety_car_the_plan_s_window_brings_the_stop_forward():

@@ -82,3 +82,16 @@ def test_a_saved_fit_loads_as_a_race_with_its_tank_and_bad_files_are_refused(tmp
     assert cli.main(["train", "pit", "--preset", "stints", "--stint-fit", str(bad), "--out", str(out)]) == 2
     assert "pace_s" in capsys.readouterr().err
     assert cli.main(["train", "pit", "--stint-fit", str(path), "--out", str(out)]) == 2  # not the stint race
+
+
+def test_grid_points_no_track_completed_are_left_out_of_the_fit():
+    tables = model_tables()
+    lap = np.asarray(tables["soft"]["table"]["lap_time"])
+    completed = np.ones(lap.shape)
+    completed[:, :2] = 0.0  # the worn softs: the driver kept none on the road, the table holds a stand-in
+    lap[:, :2] = 99.0
+    tables["soft"]["table"]["lap_time"] = lap.tolist()
+    tables["soft"]["completed_fraction"] = completed.tolist()
+    fit = stint_fit.fit(tables, RaceParams(), ResourceParams(), sc_lap_s=45.0)
+    np.testing.assert_allclose(np.asarray(fit.params.deg_s), TRUTH["deg"], atol=1e-3)
+    assert max(fit.rms_s.values()) < 1e-3

@@ -88,3 +88,18 @@ def test_random_start_puts_the_car_anywhere_on_the_lap_at_a_speed_it_can_drive()
     grid = jax.vmap(RandomStart(env, share=0.0).reset, (0, None))(keys, params)[1]
     np.testing.assert_array_equal(np.asarray(grid.race.progress), 0.0)
     np.testing.assert_array_equal(np.asarray(grid.car.speed), 0.0)
+
+
+def test_random_levels_can_draw_the_compound_too_and_leave_the_levels_as_they_were():
+    from jaxrace.sim.resources import COMPOUNDS
+    from jaxrace.sim.wrappers import RandomLevels
+
+    env = ENV
+    params = env.default_params()
+    keys = jax.random.split(jax.random.PRNGKey(0), 300)
+    drawn = jax.vmap(lambda k: RandomLevels(env, compounds=True).reset(k, params)[1].res)(keys)
+    plain = jax.vmap(lambda k: RandomLevels(env).reset(k, params)[1].res)(keys)
+    counts = np.bincount(np.asarray(drawn.compound[:, 0]), minlength=len(COMPOUNDS))
+    assert np.all(counts > 70) and np.all(np.asarray(plain.compound) == 1)  # every set; else the medium
+    np.testing.assert_array_equal(np.asarray(drawn.fuel), np.asarray(plain.fuel))
+    np.testing.assert_array_equal(np.asarray(drawn.tire), np.asarray(plain.tire))
