@@ -372,7 +372,9 @@ class DriverTrainer:
                 "crashes": (new_done & info["crashed"][:, 0]).sum(),
                 "pit_stops": info["pit_served"][:, 0].sum(),
                 "finishes": (new_done & info["finished"][:, 0]).sum(),
-                "sc_violation_s": jnp.where(new_done, info["sc_violation_s"][:, 0], 0.0).sum(),
+                # (probe envs have no safety car)
+                "sc_violation_s": jnp.where(new_done, info["sc_violation_s"][:, 0], 0.0).sum()
+                if "sc_violation_s" in info else jnp.zeros(()),
                 "reward": reward.mean(),
                 "speed": info["speed"][:, 0].mean(),
             }

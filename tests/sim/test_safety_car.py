@@ -138,13 +138,16 @@ def test_training_episodes_get_a_safety_car_lap_at_the_share_asked():
     from jaxrace.sim.wrappers import SafetyCarLaps
 
     keys = jax.random.split(KEY, 400)
-    always = jax.vmap(lambda k: SafetyCarLaps(ENV, 1.0).reset(k, PARAMS)[1].race)(keys)
+    pooled = ENV.with_track_pool(PARAMS, KEY, 2)  # resets gather a stored track: cheap
+    draw = jax.jit(lambda share: jax.vmap(lambda k: SafetyCarLaps(ENV, share).reset(k, pooled)[1].race)(keys),
+                   static_argnums=0)
+    always = draw(1.0)
     start, end = np.asarray(always.sc_start[:, 0]), np.asarray(always.sc_end[:, 0])
     assert set(start.tolist()) == {0, 1} and np.all(end == start + 1)
-    some = jax.vmap(lambda k: SafetyCarLaps(ENV, 0.25).reset(k, PARAMS)[1].race)(keys)
+    some = draw(0.25)
     share = float(np.mean(np.asarray(some.sc_start[:, 0]) != NO_SAFETY_CAR))
     assert abs(share - 0.25) < 0.07
-    again = jax.vmap(lambda k: SafetyCarLaps(ENV, 0.25).reset(k, PARAMS)[1].race)(keys)
+    again = draw(0.25)
     np.testing.assert_array_equal(np.asarray(some.sc_start), np.asarray(again.sc_start))
     with pytest.raises(ValueError, match="share"):
         SafetyCarLaps(ENV, 1.5)

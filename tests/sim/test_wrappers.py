@@ -95,10 +95,11 @@ def test_random_levels_can_draw_the_compound_too_and_leave_the_levels_as_they_we
     from jaxrace.sim.wrappers import RandomLevels
 
     env = ENV
-    params = env.default_params()
+    params = env.with_track_pool(env.default_params(), KEY, 2)  # resets gather a stored track: cheap
     keys = jax.random.split(jax.random.PRNGKey(0), 300)
-    drawn = jax.vmap(lambda k: RandomLevels(env, compounds=True).reset(k, params)[1].res)(keys)
-    plain = jax.vmap(lambda k: RandomLevels(env).reset(k, params)[1].res)(keys)
+    draw = jax.jit(lambda compounds: jax.vmap(lambda k: RandomLevels(env, compounds=compounds).reset(k, params)[1]
+                                              .res)(keys), static_argnums=0)
+    drawn, plain = draw(True), draw(False)
     counts = np.bincount(np.asarray(drawn.compound[:, 0]), minlength=len(COMPOUNDS))
     assert np.all(counts > 70) and np.all(np.asarray(plain.compound) == 1)  # every set; else the medium
     np.testing.assert_array_equal(np.asarray(drawn.fuel), np.asarray(plain.fuel))
