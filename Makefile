@@ -27,7 +27,7 @@ install: $(STAMP)  ## create .venv with the pinned dependency set
 train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, into runs/racing (~25 min)
 	$(VENV)/bin/jaxrace train all --preset racing --out runs/racing --force
 
-race: $(STAMP)  ## the 10-lap race report of the committed racing joint pair (and the pair trained apart) against baselines, a safety car on laps 3-4 (~2 min)
+race: $(STAMP)  ## the 10-lap race report of the committed racing joint pair (and the pair trained apart) against baselines, a safety car on laps 3-4 (~1 min)
 	$(VENV)/bin/jaxrace race --driver experiments/pretrained/racing/joint/driver.npz --pit experiments/pretrained/racing/joint/pit.npz \
 		--versus experiments/pretrained/racing/driver.npz,experiments/pretrained/racing/pit.npz \
 		--table experiments/pretrained/racing/lap_table.json --seed 1000 --sc-rate 0.1 --out runs/race \
