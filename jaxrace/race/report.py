@@ -95,6 +95,27 @@ def race_env(track_cfg, mode: str, driver_env: dict | None = None, cars: int = 1
     return RaceEnv(EnvConfig(num_cars=cars, track=track_cfg, resource_mode=mode, **camera))
 
 
+def sc_keys(seeds):
+    """(tracks,) the safety-car draw keys of a report's tracks, one per track seed."""
+    return jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(SC_SEED), s))(jnp.asarray(list(seeds)))
+
+
+def kind_env(kind: str, pool, track_cfg, mode: str, driver_env: dict | None, **race_fields):
+    """(env, decision repeat, params) a driver kind races in: the learned driver with its frames (the pool's
+    maps in params) and action repeat; the expert at a decision every physics step, without frames.
+    race_fields: RaceParams fields to set (the safety car, the stop's price)."""
+    if kind == "learned":
+        env, repeat = race_env(track_cfg, mode, driver_env), driver_env["action_repeat"]
+    else:
+        env, repeat = race_env(track_cfg, mode), 1
+    params = env.default_params()
+    params = params.replace(race=params.race.replace(**race_fields))
+    if env.config.frame_size:
+        maps = jax.jit(render.build_textures, static_argnums=(1, 2))(pool, track_cfg, env.config.render_config)
+        params = params.replace(textures=maps)
+    return env, repeat, params
+
+
 def held_out_pool(seeds, track_cfg):
     return jax.jit(jax.vmap(lambda s: evaluate.held_out_track(s, track_cfg)))(jnp.asarray(seeds))
 
@@ -114,7 +135,7 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
     (sim.race.RaceParams); a track's draw comes from its seed, so every entry on it meets the same one."""
     pool = held_out_pool(seeds, track_cfg)
     ids = jnp.arange(len(seeds))
-    sc_keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(SC_SEED), s))(jnp.asarray(list(seeds)))
+    keys = sc_keys(seeds)
     if any(e.per_track for e in entries) and table_length_m is None:
         raise ValueError("a per-track DP entry needs the table's lap length (table_length_m)")
     config = strategy.StrategyConfig(race_laps=laps)
@@ -135,16 +156,8 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
             if e.per_track:
                 plans = track_plans(driver_table if kind == "learned" else expert_table).astype(bool)
                 strategies = strategies.replace(plan=strategies.plan.at[:, j].set(plans))
-        if kind == "learned":
-            env = race_env(track_cfg, mode, driver_env)
-            repeat, table = driver_env["action_repeat"], driver_table
-        else:  # the expert drives at its calibrated rate, a decision every physics step, and needs no frames
-            env, repeat, table = race_env(track_cfg, mode), 1, expert_table
-        params = env.default_params()
-        params = params.replace(race=params.race.replace(sc_rate=sc_rate))
-        if env.config.frame_size:
-            maps = jax.jit(render.build_textures, static_argnums=(1, 2))(pool, track_cfg, env.config.render_config)
-            params = params.replace(textures=maps)
+        env, repeat, params = kind_env(kind, pool, track_cfg, mode, driver_env, sc_rate=sc_rate)
+        table = driver_table if kind == "learned" else expert_table
         race = hierarchy.make_race(
             env, (kind,), laps=laps, repeat=repeat, actor=actor if kind == "learned" else None,
             pit_net=pit_net, pit_obs_dim=pit_obs_dim,
@@ -155,7 +168,7 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
         def one(i, strat, params, actor_params, pit_params, race=race):
             track = jax.tree_util.tree_map(lambda x: x[i], pool)
             car_axis = jax.tree_util.tree_map(lambda x: x[None], strat)
-            return race(track, params, car_axis, actor_params, pit_params, i, sc_key=sc_keys[i])
+            return race(track, params, car_axis, actor_params, pit_params, i, sc_key=keys[i])
 
         program = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0, None, None, None)),
                                    in_axes=(0, 0, None, None, None)))

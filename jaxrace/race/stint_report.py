@@ -19,8 +19,8 @@ from flax import struct
 
 from jaxrace.race import hierarchy
 from jaxrace.race import report as race_eval
-from jaxrace.sim import render, stints
 from jaxrace.sim import stint_references as R
+from jaxrace.sim import stints
 
 LEARNED, TABLE, RULE, PLAN = 0, 1, 2, 3
 REFERENCE_RACES = 256  # sampled model races the baselines are chosen on (their SC draws, not the tracks')
@@ -109,8 +109,7 @@ def race_entries(pairs, seeds, *, track_cfg, mode: str, laps: int, actor, actor_
     race_fields: the full env's RaceParams of the race (env_race)."""
     pool = race_eval.held_out_pool(seeds, track_cfg)
     ids = jnp.arange(len(seeds))
-    sc_keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(race_eval.SC_SEED), s))(
-        jnp.asarray(list(seeds)))
+    sc_keys = race_eval.sc_keys(seeds)
     policy = make_policy(pit_net, stint, params)
     out = {}
     for kind in hierarchy.DRIVERS:
@@ -118,15 +117,7 @@ def race_entries(pairs, seeds, *, track_cfg, mode: str, laps: int, actor, actor_
         if not group:
             continue
         strategists = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *group)
-        if kind == "learned":
-            env, repeat = race_eval.race_env(track_cfg, mode, driver_env), driver_env["action_repeat"]
-        else:
-            env, repeat = race_eval.race_env(track_cfg, mode), 1
-        env_params = env.default_params()
-        env_params = env_params.replace(race=env_params.race.replace(**race_fields))
-        if env.config.frame_size:
-            maps = jax.jit(render.build_textures, static_argnums=(1, 2))(pool, track_cfg, env.config.render_config)
-            env_params = env_params.replace(textures=maps)
+        env, repeat, env_params = race_eval.kind_env(kind, pool, track_cfg, mode, driver_env, **race_fields)
         decisions = int(max_decisions * (driver_env["action_repeat"] if kind == "expert" else 1))
         race = hierarchy.make_race(env, (kind,), laps=laps, repeat=repeat, actor=actor if kind == "learned" else None,
                                    max_decisions=decisions, stint=stint, stint_policy=policy,
