@@ -27,11 +27,18 @@ install: $(STAMP)  ## create .venv with the pinned dependency set
 train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, into runs/racing (~25 min)
 	$(VENV)/bin/jaxrace train all --preset racing --out runs/racing --force
 
-race: $(STAMP)  ## the 10-lap race report of the committed racing joint pair (and the pair trained apart) against baselines, a safety car on laps 3-4 (~1 min)
-	$(VENV)/bin/jaxrace race --driver experiments/pretrained/racing/joint/driver.npz --pit experiments/pretrained/racing/joint/pit.npz \
-		--versus experiments/pretrained/racing/driver.npz,experiments/pretrained/racing/pit.npz \
-		--table experiments/pretrained/racing/lap_table.json --seed 1000 --sc-rate 0.1 --out runs/race \
-		--gif runs/race/pit_lap.gif --force
+# make race: the stint race (compounds, fuel load, safety cars) of the committed stint pair on 5 held-out tracks;
+# make race RACE=laps: the lap-table race of round one (box or stay out), the racing joint pair beside the pair
+# trained apart on track 1000, a safety car on laps 3-4
+RACE ?= stints
+RACE_stints = --driver experiments/pretrained/stints/driver.npz --pit experiments/pretrained/stints/pit.npz --seeds 1000-1004
+RACE_laps = --driver experiments/pretrained/racing/joint/driver.npz --pit experiments/pretrained/racing/joint/pit.npz \
+	--versus experiments/pretrained/racing/driver.npz,experiments/pretrained/racing/pit.npz \
+	--table experiments/pretrained/racing/lap_table.json --seed 1000 --sc-rate 0.1 --gif runs/race/pit_lap.gif
+
+race: $(STAMP)  ## race report of the committed stint pair: learned strategist vs expectimax, best rule, open-loop plans, expert; 5 tracks x 25 laps with safety cars (~1 min; RACE=laps: the lap-table race)
+	@test -n "$(RACE_$(RACE))" || { echo "make race: RACE must be stints or laps, got '$(RACE)'" >&2; exit 2; }
+	$(VENV)/bin/jaxrace race $(RACE_$(RACE)) --out runs/race --force
 
 test: $(STAMP)  ## run the default test suite (fast, small configs)
 	$(PY) -m pytest -n 2 --dist loadfile

@@ -1,6 +1,6 @@
 """The stint race fitted to the full environment: per-compound lap tables measured with a driver, and the fit.
 
-    .venv/bin/python experiments/stint_fit.py [--driver D.npz] [--tracks 8] [--out DIR]
+    .venv/bin/python experiments/stint_fit.py [--driver D.npz] [--tracks 8] [--out DIR] [--tables DIR]
 
 Measures a lap table per compound (soft, medium, hard; fresh sets at every grid point, lap 2 of a race from
 the grid, race.calibrate) with the scripted expert or a driver export on the same tracks, fits the stint
@@ -8,6 +8,8 @@ model's terms to them (race.stint_fit), and writes DIR/fit.json (the fitted Stin
 residuals, the race parameters they were measured under) and DIR/table_<compound>.json. The stops are priced
 as the stint race's defaults (a 20 s stop + the lane's driving, 42 s a tank refuelling, 4 s for the tyres),
 the full env's RaceParams refuel_time and tyre_change_time, so that a stop's cost grows with the fuel added.
+The tables are measured with the tank and tyres sized per lap (RaceParams.lap_sized_m), as the fitted race is
+raced on track, so a tank holds the same laps on every circuit.
 `experiments/strategy_spread.py --params DIR/fit.json` then measures how much strategy matters in that race.
 """
 
@@ -16,17 +18,14 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import time
 
 import numpy as np
 
 from jaxrace.race import stint_fit
 from jaxrace.sim import stints
-from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.resources import COMPOUNDS
 
 OUT = pathlib.Path(__file__).parent / "results" / "stint_fit"
-STOPS = {"pit_time": 20.0, "refuel_time": 42.0, "tyre_change_time": 4.0, "sc_rate": 0.058, "sc_stop_share": 0.3}
 
 
 def main(argv=None) -> int:
@@ -35,23 +34,26 @@ def main(argv=None) -> int:
     parser.add_argument("--tracks", type=int, default=8, help="tracks the tables are averaged over (default 8)")
     parser.add_argument("--seed", type=int, default=1000, help="key seed of the track pool (default 1000)")
     parser.add_argument("--out", type=pathlib.Path, default=OUT / "expert", help="folder for fit.json and tables")
+    parser.add_argument("--tables", type=pathlib.Path, default=None,
+                        help="refit the tables of an earlier run's folder (its table_<compound>.json and sc_lap_s) "
+                        "instead of measuring them")
     args = parser.parse_args(argv)
 
-    start = time.perf_counter()
-    # measured in the plain race (no safety car, a stop's service free: the pit-lane loss is the driving alone);
-    # the stops are priced in the fit
-    tables = stint_fit.measure_compounds(tracks=args.tracks, seed=args.seed, driver=args.driver)
-    sc_lap = stint_fit.sc_lap_seconds(tracks=args.tracks, seed=args.seed)
-    params = RaceEnv(EnvConfig()).default_params(**STOPS)
-    fit = stint_fit.fit(tables, params.race, params.resources, sc_lap)
-    wall = time.perf_counter() - start
-
-    args.out.mkdir(parents=True, exist_ok=True)
-    for c, table in tables.items():
-        (args.out / f"table_{c}.json").write_text(json.dumps(table, indent=1) + "\n")
-    report = {"driver": args.driver or "expert", "tracks": args.tracks, "seed": args.seed, "race": STOPS,
-              "sc_lap_s": sc_lap, **fit.to_dict(), "wall_s": wall}
-    (args.out / "fit.json").write_text(json.dumps(report, indent=1) + "\n")
+    earlier = tables = sc_lap = None
+    if args.tables is not None:  # refit an earlier measurement
+        earlier = json.loads((args.tables / "fit.json").read_text())
+        if earlier.get("race", {}).get("lap_sized_m") != stint_fit.FIT_RACE["lap_sized_m"]:
+            parser.error(f"{args.tables}'s tables were not measured with the tank sized per lap, as the fit's race")
+        tables = {c: json.loads((args.tables / f"table_{c}.json").read_text()) for c in COMPOUNDS}
+        sc_lap, args.driver, args.tracks, args.seed = (earlier[k] for k in ("sc_lap_s", "driver", "tracks", "seed"))
+    report, tables = stint_fit.measure_and_fit(args.driver, tracks=args.tracks, seed=args.seed, tables=tables,
+                                               sc_lap_s=sc_lap)
+    if earlier is not None:
+        report["wall_s"] = earlier["wall_s"]  # the measurement's
+    stint_fit.write_fit(args.out, report, tables)
+    wall = report["wall_s"]
+    fit = stint_fit.StintFit(stints.params_from_dict(report["params"]), report["tank_laps"], report["fuel_per_lap"],
+                             report["rms_s"], report["worst_s"])
 
     p = fit.params
     print(f"stint_fit: {report['driver']}, {args.tracks} tracks (seed {args.seed}), wall {wall:.0f} s")

@@ -70,8 +70,9 @@ def _add_train(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace existing exports in --out")
     p.add_argument("--preset", default=None,
                    help="driver: default | racing | small | tiny (default: default; racing: taught on the "
-                   "min-curvature line); pit: fast | paper | stints (default: fast; stints: the race with compounds, "
-                   "fuel load and safety cars, sim.stints)")
+                   "min-curvature line); pit: stints | fast | paper (default: stints, the race with compounds, fuel "
+                   "load and safety cars, sim.stints; fast: the lap-table race of box or stay out; paper: the "
+                   "source paper's PPO on it)")
     p.add_argument("--updates", type=non_negative_int, default=None,
                    help="override the preset's PPO updates (driver: 0 = imitation only)")
     p.add_argument("--tensorboard", default=None, metavar="DIR",
@@ -79,12 +80,12 @@ def _add_train(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     pit = p.add_argument_group("pit")
     pit.add_argument("--seeds", type=positive_int, default=8, help="strategist seeds trained at once (vmapped)")
-    pit.add_argument("--reward", choices=["race_time", "paper", "paper_prose"], default="race_time",
-                     help="race_time: minus the seconds of each lap; paper: Eq. 5 as printed; "
+    pit.add_argument("--reward", choices=["race_time", "paper", "paper_prose"], default=None,
+                     help="fast/paper: race_time (default): minus the seconds of each lap; paper: Eq. 5 as printed; "
                      "paper_prose: Eq. 5 with pit/continue swapped as the paper's text (and seed code) read")
-    pit.add_argument("--table", default="expert",
-                     help="lap table: 'expert' (packaged, measured on the full env), 'synthetic', or a JSON "
-                     "written by `jaxrace calibrate`")
+    pit.add_argument("--table", default=None,
+                     help="fast/paper: lap table: 'expert' (default; packaged, measured on the full env), "
+                     "'synthetic', or a JSON written by `jaxrace calibrate`")
     pit.add_argument("--sc-rate", type=float, default=None,
                      help="stints: chance a safety car starts on each eligible green lap (default: the race's, "
                      "0.058)")
@@ -154,6 +155,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
     drv.add_argument("--reuse-driver", action="store_true",
                      help="all: keep the driver already in --out; measure its lap table and train the strategist")
+    drv.add_argument("--no-stints", action="store_true",
+                     help="all: stop after the lap-table race (no stint race: the driver fine-tuned on every "
+                     "compound, the race fitted to it, the stint strategist, its report in OUT/stints)")
     drv.add_argument("--validation-seeds", default="2000-2009",
                      help="track seeds that pick driver.npz between the warm start and the PPO result "
                           "('' = no selection: driver.npz is the PPO result)")

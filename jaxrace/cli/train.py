@@ -11,7 +11,7 @@ from jaxrace.cli.args import UsageError, check_out_dir, export_stem, figures, pa
 from jaxrace.errors import ResumeError  # the library's message names the file; the face adds the flag
 
 LAYERS = ("driver", "pit", "all", "joint")
-PIT_PRESETS = ("fast", "paper", "stints")  # stints: the stint race (sim.stints), not the lap table
+PIT_PRESETS = ("stints", "fast", "paper")  # stints (the default): the stint race (sim.stints), not the lap table
 DRIVER_POSTFIX = {"phase": ("phase", "s"), "sps": ("decisions_per_s", ".0f"), "ret": ("episode_return", ".1f"),
                   "laps": ("laps", ".0f"), "lap_s": ("lap_time", ".1f"), "crash": ("crash_rate", ".2f")}
 JOINT_POSTFIX = {"sps": ("decisions_per_s", ".0f"), "lap_s": ("lap_time", ".1f"), "calls": ("pit_decisions_sum", ".0f"),
@@ -191,7 +191,8 @@ def _train_all(args) -> dict:
             report = train_all(config, out, seed=args.seed, reuse_driver=reuse, driver_options=options,
                                joint_preset_name="tiny" if args.preset == "tiny" else "default",
                                callbacks_for=lambda layer, folder: callbacks_for(args, layer, folder),
-                               should_stop=stop.asked, figures=figures(), say=_say)
+                               should_stop=stop.asked, figures=figures(), say=_say,
+                               stints=not getattr(args, "no_stints", False))
         except ResumeError as err:
             raise UsageError(f"--resume: {err}") from None
     if not args.json:
@@ -240,7 +241,7 @@ def _train_joint(args) -> dict:
 
 # ------------------------------------------------------------------------------------------------ pit
 def _train_pit(args) -> dict:
-    args.preset = args.preset or "fast"
+    args.preset = args.preset or "stints"
     if args.preset not in PIT_PRESETS:
         raise UsageError(f"pit --preset must be one of {PIT_PRESETS}, got {args.preset!r}")
     out_dir = Path(args.out or "runs")
@@ -251,10 +252,15 @@ def _train_pit(args) -> dict:
     if not args.force and (npz_path.exists() or json_path.exists()):
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
     if args.preset == "stints":
+        for flag in ("table", "reward"):
+            if getattr(args, flag) is not None:
+                raise UsageError(f"--{flag} belongs to the lap-table race (--preset fast or paper); the default "
+                                 "race is the stint race (--preset stints)")
         return _train_stint_pit(args, out_dir)
+    args.reward, args.table = args.reward or "race_time", args.table or "expert"
     for flag in ("sc_rate", "fuel_options", "two_compounds", "stint_fit"):
         if getattr(args, flag, None):
-            raise UsageError(f"--{flag.replace('_', '-')} belongs to the stint race (--preset stints)")
+            raise UsageError(f"--{flag.replace('_', '-')} belongs to the stint race (--preset stints, the default)")
     from jaxrace.learn.presets import pit_preset
     from jaxrace.pipeline.pit import train_pit
 
@@ -288,13 +294,14 @@ def _train_stint_pit(args, out_dir: Path) -> dict:
     if args.two_compounds:
         race["require_two_compounds"] = True
     stint = StintConfig(**race)  # a bad level raises a ConfigError naming the field
-    params = stints.default_params()
+    params, env_race = stints.default_params(), None
     if getattr(args, "stint_fit", None):
-        from jaxrace.race.stint_fit import load_fit
+        from jaxrace.race.stint_fit import load_fit, load_fit_race
 
         if args.fuel_options is not None:
             raise UsageError("--fuel-options and --stint-fit both set the fills: the fit's follow its tank")
         stint, params = load_fit(args.stint_fit, stint)
+        env_race = load_fit_race(args.stint_fit)
     if args.sc_rate is not None:
         params = params.replace(sc_rate=jnp.asarray(args.sc_rate, jnp.float32))
         stints.validate(params)
@@ -305,7 +312,7 @@ def _train_stint_pit(args, out_dir: Path) -> dict:
         config = dataclasses.replace(config, num_updates=args.updates)
     result = train_stint_pit(out_dir, config, seeds=args.seeds, seed=args.seed, force=args.force,
                              callbacks=callbacks_for(args, "pit", out_dir), params=params,
-                             devices=getattr(args, "devices", 1))
+                             devices=getattr(args, "devices", 1), env_race=env_race)
     if not args.json:
         t = result["t_total"]
         print(f"pit strategist on the stint race ({result['race_laps']} laps: compounds, fuel load, safety cars; "

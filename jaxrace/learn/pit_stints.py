@@ -24,15 +24,41 @@ def report_races(params: stints.StintParams, config: stints.StintConfig, races: 
     return jax.vmap(lambda key: stints.draw_safety_cars(key, params.sc_rate, config))(keys)
 
 
-def learned_t_total(config: pit_train.PitTrainConfig, seed_params: Any, params: stints.StintParams, sc_laps):
-    """(seeds, races) T_total of each seed's greedy strategist (params with a leading seed axis)."""
+def learned_races(config: pit_train.PitTrainConfig, seed_params: Any, params: stints.StintParams, sc_laps):
+    """RaceStats (leading axes (seeds, races)) of each seed's greedy strategist (params with a seed axis)."""
     network = PitMLP(hidden=config.hidden, n_actions=config.stint.num_actions)
 
     def one(p):
         policy = pit_train.greedy_policy(network, p)
-        return stints.evaluate_sc(lambda obs, state: policy(obs), params, config.stint, sc_laps).t_total
+        return stints.evaluate_sc(lambda obs, state: policy(obs), params, config.stint, sc_laps)
 
     return jax.vmap(one)(seed_params)
+
+
+def learned_t_total(config: pit_train.PitTrainConfig, seed_params: Any, params: stints.StintParams, sc_laps):
+    """(seeds, races) T_total of each seed's greedy strategist."""
+    return learned_races(config, seed_params, params, sc_laps).t_total
+
+
+def never_pit_policy(obs, state):
+    """Medium and a full tank on the grid, never a stop (the lap table's never-pit baseline)."""
+    return jnp.asarray(stints.STAY_OUT, jnp.int32)
+
+
+def seed_rule_policy(config: stints.StintConfig):
+    """The seed code's rule (sim.strategy.seed_code_policy: box when fuel + tyre < 0.5) in the stint race:
+    medium and a full tank on the grid and at every stop."""
+    refit = stints.box_action("medium", config.fuel_options[-1], config)
+
+    def policy(obs, state):
+        return jnp.where(obs[0] + obs[1] < 0.5, refit, stints.STAY_OUT).astype(jnp.int32)
+
+    return policy
+
+
+def green_race(config: stints.StintConfig) -> jax.Array:
+    """(1, race_laps) SC ages of a race without a safety car (the plans a report prints)."""
+    return jnp.zeros((1, config.race_laps), jnp.int32)
 
 
 def references(params: stints.StintParams, config: stints.StintConfig, sc_laps) -> dict:
@@ -42,6 +68,10 @@ def references(params: stints.StintParams, config: stints.StintConfig, sc_laps) 
     bound = jax.vmap(lambda sc: refs.hindsight(params, config, sc))(sc_laps)
     rule, fixed, _ = refs.best_fixed_rule(params, config, sc_laps)
     search = refs.search_open_loop(params, config, sc_laps)
+    table, rule_policy = refs.table_policy(optimum, config), refs.fixed_rule_policy(rule, params, config)
+    never = stints.evaluate_sc(never_pit_policy, params, config, sc_laps)
+    seed = stints.evaluate_sc(seed_rule_policy(config), params, config, sc_laps)
+    green = green_race(config)
     return {
         "t_total": {
             "expectimax_value": float(optimum.value),
@@ -51,6 +81,14 @@ def references(params: stints.StintParams, config: stints.StintConfig, sc_laps) 
             "open_loop_plan": float(jnp.mean(search.best_t)),
             "open_loop_plan_sc_box": float(jnp.mean(search.sc_best_t)),
             "worst_sensible_plan": float(jnp.mean(search.worst_t)),
+            "never_pit": float(never.mean_t_total),
+            "seed_rule": float(seed.mean_t_total),
+        },
+        "dnf_rate": {"expectimax": float(optimal.dnf_rate), "best_fixed_rule": float(fixed.dnf_rate),
+                     "never_pit": float(never.dnf_rate), "seed_rule": float(seed.dnf_rate)},
+        "green_race_actions": {  # every decision (the grid's, then each lap's) in a race without a safety car
+            "expectimax": stints.evaluate_sc(table, params, config, green).actions[0].tolist(),
+            "best_fixed_rule": stints.evaluate_sc(rule_policy, params, config, green).actions[0].tolist(),
         },
         "best_fixed_rule": rule,
         "open_loop_plan": refs.describe_plan(search.best, config),

@@ -1,8 +1,12 @@
 """`train all` (what `make train` runs) as plain function calls: the driver, the lap table measured with it, the
-strategist trained on that table, both layers trained together, and a 10-lap race report, in one folder."""
+strategist trained on that table, both layers trained together, and a 10-lap race report, in one folder; then
+the stint race (compounds, fuel load, safety cars) in OUT/stints: the driver fine-tuned on every compound with
+safety-car laps, the stint race fitted to it, the stint strategist trained on that race, and its race report
+on held-out tracks."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -16,6 +20,10 @@ from jaxrace.race import hierarchical
 from jaxrace.race.calibrate import DEFAULT_FUEL, DEFAULT_TIRE, measure_table, write_table
 
 RACE_SEED = 1000  # the held-out track of the 10-lap race report at the end of `train all`
+STINT_RACE_SEEDS = list(range(1000, 1005))  # the held-out tracks of the stint race's report
+# The stint race's driver: DAgger on every compound, half the episodes with a safety-car lap. PPO after it
+# bought lap time but drove through the delta on hards (experiments/results/stint_fit/)
+STINT_DRIVER = dict(imitation_updates=300, num_updates=0, random_compounds=True, safety_car_share=0.5)
 
 
 def _no_callbacks(layer: str, out: Path) -> list:
@@ -24,8 +32,9 @@ def _no_callbacks(layer: str, out: Path) -> list:
 
 def train_all(driver_config, out: Path, *, seed: int = 0, joint_preset_name: str = "default",
               reuse_driver: bool = False, driver_options: dict | None = None, callbacks_for=_no_callbacks,
-              should_stop=lambda: False, figures=None, say=lambda text: None) -> dict:
-    """Every phase into `out` (driver files at the top, the joint pair in OUT/joint, the race in OUT/race).
+              should_stop=lambda: False, figures=None, say=lambda text: None, stints: bool = True) -> dict:
+    """Every phase into `out` (driver files at the top, the joint pair in OUT/joint, the race in OUT/race, the
+    stint race's pair and report in OUT/stints; stints False: not that).
     driver_options: train_driver's keywords (devices, eval and validation seeds, init_from, resume);
     callbacks_for(layer, folder): the progress callbacks of each training phase ("driver", "pit", "joint");
     say(text): one line of progress news; figures: jaxrace.viz.Figures (or None: no plots, no GIF)."""
@@ -64,8 +73,43 @@ def train_all(driver_config, out: Path, *, seed: int = 0, joint_preset_name: str
     report["race"] = race_phase(out, driver=out / "joint" / "driver", pit=out / "joint" / "pit",
                                 versus=(out / "driver", out / "pit"),
                                 table=table_path if table_report is not None else None, figures=figures)
+    if stints and not should_stop():
+        report["stints"] = stint_phase(out, driver_config, seed=seed, callbacks_for=callbacks_for,
+                                       should_stop=should_stop, figures=figures, say=say,
+                                       devices=(driver_options or {}).get("devices", 1))
     atomic_write_text(out / "report.md", race_report_markdown(report))
     return report
+
+
+def stint_phase(out: Path, driver_config, *, seed: int = 0, callbacks_for=_no_callbacks, should_stop=lambda: False,
+                figures=None, say=lambda text: None, devices: int = 1) -> dict:
+    """OUT/stints: the run's driver (OUT/driver) fine-tuned for the stint race (STINT_DRIVER), the race fitted
+    to it (fit.json, race.stint_fit), the stint strategist trained on it (pit.npz) and its race report on
+    STINT_RACE_SEEDS (race/). Returns {"driver", "fit", "pit", "race"} reports."""
+    from jaxrace.learn.presets import stint_pit_preset
+    from jaxrace.pipeline.pit_stints import train_stint_pit
+    from jaxrace.race import stint_fit
+
+    folder = out / "stints"
+    say("fine-tuning the driver on every compound, with safety-car laps, for the stint race ...")
+    config = dataclasses.replace(driver_config, **STINT_DRIVER)
+    driver = train_driver(config, folder, seed=seed, init_from=out / "driver", devices=devices,
+                          callbacks=callbacks_for("driver", folder), should_stop=should_stop, figures=figures)
+    say("fitting the stint race to it (a lap table per compound) ...")
+    fit, tables = stint_fit.measure_and_fit(folder / "driver")
+    stint_fit.write_fit(folder, fit, tables)
+    stint, params = stint_fit.load_fit(folder / "fit.json")
+    pit = train_stint_pit(folder, stint_pit_preset(stint), params=params, env_race=fit["race"], seed=seed,
+                          force=True, callbacks=callbacks_for("pit", folder))
+    say("racing the stint pair on held-out tracks ...")
+    race_dir = folder / "race"
+    race_dir.mkdir(parents=True, exist_ok=True)
+    report, _ = hierarchical.race_report(folder / "driver", folder / "pit", STINT_RACE_SEEDS, None, out=race_dir,
+                                         figures=figures)
+    race = {"dir": str(race_dir), "ranking": list(report.ranking),
+            "t_total_s": {e.name: e.t_total_mean_s for e in report.entries},
+            "finished": {e.name: e.finished for e in report.entries}, "text": (race_dir / "race.md").read_text()}
+    return {"driver": driver, "fit": {k: v for k, v in fit.items() if k != "params"}, "pit": pit, "race": race}
 
 
 def race_phase(out: Path, *, driver: Path, pit: Path, versus: tuple | None = None, table: Path | None = None,
@@ -138,4 +182,18 @@ def race_report_markdown(report: dict) -> str:
         lines += [f"## Both layers racing: 10-lap race in the full environment (`race/`), {who}", "",
                   race["text"].split("\n", 2)[-1].strip(), "",
                   "Plots: `race/race_lap_times.png`, `race/race_resources.png`; GIF: `race/pit_lap.gif`.", ""]
+    stints = report.get("stints")
+    if stints:
+        sp, fit = stints["pit"], stints["fit"]
+        st = sp["t_total"]
+        lines += ["## The stint race (`stints/`): compounds, fuel load, safety cars",
+                  "- the driver fine-tuned on every compound with safety-car laps: "
+                  + race_line("held out", stints["driver"].get("race"))[2:],
+                  f"- the race fitted to it: {fit['tank_laps']}-lap tank, fit RMS "
+                  f"{', '.join(f'{c} {v:.2f} s' for c, v in fit['rms_s'].items())}",
+                  f"- the stint strategist on 1,000 sampled races: T_total {st['learned']:.2f} s, expectimax "
+                  f"{st['expectimax']:.2f} s ({100 * sp['gap_to_expectimax']:+.2f} %), best fixed rule "
+                  f"{st['best_fixed_rule']:.2f} s, open-loop plan {st['open_loop_plan']:.2f} s, hindsight "
+                  f"{st['hindsight']:.2f} s", "",
+                  stints["race"]["text"].split("\n", 2)[-1].strip(), ""]
     return "\n".join(lines)

@@ -108,6 +108,17 @@ def box_decision(strategy: PitStrategy, obs, laps_done, pit_net: PitMLP | None, 
     return jnp.where(strategy.kind == LEARNED, learned, jnp.where(strategy.kind == THRESHOLD, threshold, plan))
 
 
+def green_rates(obs, held, race, asked):
+    """(obs, held): a lap-table strategist's features with the lap's fuel, wear and pace (features 3-5) those of
+    the last green lap while the safety car is out. Behind it a lap burns and wears far less and takes far
+    longer; read as the car's pace, that says the stint can run on, and a car that never stops crashes on
+    worn tyres. held: (C, 3), updated at each green decision."""
+    under = (race.laps_done >= race.sc_start) & (race.laps_done < race.sc_end)
+    measured = obs[:, 3:6]
+    held = jnp.where((asked & ~under)[:, None], measured, held)
+    return obs.at[:, 3:6].set(jnp.where(under[:, None], held, measured)), held
+
+
 def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decisions: int, actor=None,
               pit_net: PitMLP | None = None, pit_obs_dim: int = 3, trace_every: int = 10, expert_pace: float = 1.0,
               snapshots: int = 0, stint: StintConfig | None = None, stint_policy=None):
@@ -156,7 +167,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
             _, compound, fill = pit_wall.service(
                 jax.vmap(stint_policy, in_axes=(None, 0, 0))(pit_params, grid_obs, grid_state), stint)
             state = state.replace(res=state.res.replace(compound=compound, fuel=fill.astype(state.res.fuel.dtype)))
-            wall0 = pit_wall.start(state.res)
+            wall0 = pit_wall.start(state.res, stint)
             svc0 = (jnp.full((num_cars,), -1, jnp.int32), jnp.ones((num_cars,)))
         profile = expert.speed_profile(track, params)
         carry0 = ResetLSTM.initial_carry(len(learned_cars), actor.hidden) if learned_cars else ()
@@ -218,19 +229,20 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
             # the strategist: asked at each pass of the decision point, its call goes out with the next action
             asked = info["decision_point"] & live
             if stint is None:
-                call = asked & box_decision(strategy, strategist_obs(state, laps, ref), race.laps_done, pit_net,
-                                            pit_params, pit_obs_dim)
+                pit_obs, held = green_rates(strategist_obs(state, laps, ref[:3]), ref[3], race, asked)
+                ref = ref[:3] + (held,)
+                call = asked & box_decision(strategy, pit_obs, race.laps_done, pit_net, pit_params, pit_obs_dim)
             else:
                 wall = pit_wall.update(wall, state, info, live)
                 stint_obs, lattice = pit_wall.view(state, wall, stint)
                 wants, compound, fill = pit_wall.service(
-                    jax.vmap(stint_policy, in_axes=(None, 0, 0))(pit_params, stint_obs, lattice), stint)
+                    jax.vmap(stint_policy, in_axes=(None, 0, 0))(pit_params, stint_obs, lattice), stint, wall)
                 call = asked & wants
                 svc = (jnp.where(call, compound, svc[0]), jnp.where(call, fill, svc[1]))
             # the next lap's rates are measured from here, or from the box after a stop (full again)
             moved = asked | (info["pit_served"] & live)
             ref = tuple(jnp.where(moved, now, old) for now, old in
-                        zip((state.res.fuel, state.res.tire, race.progress), ref))
+                        zip((state.res.fuel, state.res.tire, race.progress), ref)) + ref[3:]
             at_lap = jnp.arange(laps)[None, :] == jnp.clip(race.laps_done, 0, laps - 1)[:, None]
             log["called"] = log["called"] | (call[:, None] & at_lap)
             served_any = served_any | (info["pit_served"] & live)
@@ -264,7 +276,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
         obs = env.observe(state, params)
         inner = (state, obs, carry0, jnp.zeros((num_cars,), bool), jnp.zeros((), bool), log0,
                  jnp.zeros((num_cars,), jnp.int32), jnp.zeros((num_cars,), bool), jnp.zeros((), jnp.int32), snap0,
-                 (state.res.fuel, state.res.tire, state.race.progress), wall0, svc0)
+                 (state.res.fuel, state.res.tire, state.race.progress, jnp.zeros((num_cars, 3))), wall0, svc0)
         i, inner, trace = jax.lax.while_loop(running, chunk, (jnp.zeros((), jnp.int32), inner, trace0))
         state, log, n, snap = inner[0], inner[5], inner[8], inner[9]
         race = state.race

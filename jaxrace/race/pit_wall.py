@@ -3,8 +3,13 @@ expectimax policy or a race engineer's plan (sim.stint_references) decides the s
 
 What the wall keeps per car, line to line: the half-laps on the current set (2 a green lap, 1 under the safety
 car, as the stint lattice counts them; 0 again after a stop, which is served in the pit section before the
-line), the compounds driven, and the set the lap started on. At each decision point it gives
-- the 13 features a stint strategist reads (stints.observe), from the car's real fuel and tyre levels;
+line), the compounds driven, the set the lap started on, and the fuel a green lap takes on this track (the
+mean of the green laps without a stop so far, as a pit wall measures it, plus FUEL_MARGIN; the model's
+1 / tank_laps until one is driven).
+The wall counts fuel in laps of the track, as a race engineer does: a track or a driver that burns 10 % more
+than the model's lap is read as 10 % less fuel, and a fill "for 7 laps" puts in 7 of this track's laps. So the
+lattice index stays right and an open-loop plan's stints hold on every track. At each decision point it gives
+- the 13 features a stint strategist reads (stints.observe), from the car's real fuel (in laps) and tyre level;
 - a StintState on the lattice (fuel rounded to quanta), for policies that read the state (expectimax, plans).
 An action is turned into the env's service columns: box, the compound to fit and the level to fill to.
 """
@@ -26,11 +31,29 @@ class Wall:
     used: jax.Array  # (C,) int32 bit mask of compounds driven on completed laps
     lap_compound: jax.Array  # (C,) int32 the set the current lap started on
     served: jax.Array  # (C,) bool a stop was served in the current lap
+    burnt: jax.Array  # (C,) fuel burnt on the measured green laps
+    measured: jax.Array  # (C,) int32 how many
+    start_fuel: jax.Array  # (C,) fuel at the start of the current lap
+    nominal: jax.Array  # () the model's green lap, 1 / tank_laps
+
+    @property
+    def lap_fuel(self) -> jax.Array:
+        """(C,) tank fraction to count a green lap of this track as."""
+        mean = self.burnt / jnp.maximum(self.measured, 1)
+        return jnp.where(self.measured > 0, mean * (1.0 + FUEL_MARGIN), self.nominal)
 
 
-def start(res) -> Wall:
+MIN_LAP_FUEL = 0.01  # a lap that burnt less (a car stopped, a measurement cut short) is not a lap's fuel
+# Laps burn a few per cent apart (track 1000's green laps: 0.101-0.117 of a tank around 0.109), and a stint is
+# counted in mean laps: the margin keeps a fill "for k laps" from running dry on the last of them.
+FUEL_MARGIN = 0.03
+
+
+def start(res, stint: StintConfig) -> Wall:
     zeros = jnp.zeros_like(res.compound, jnp.int32)
-    return Wall(age=zeros, used=zeros, lap_compound=res.compound.astype(jnp.int32), served=zeros.astype(bool))
+    return Wall(age=zeros, used=zeros, lap_compound=res.compound.astype(jnp.int32), served=zeros.astype(bool),
+                burnt=jnp.zeros(res.fuel.shape, jnp.float32), measured=zeros, start_fuel=res.fuel.astype(jnp.float32),
+                nominal=jnp.asarray(1.0 / stint.tank_laps, jnp.float32))
 
 
 def sc_ages(race, laps: int) -> jax.Array:
@@ -47,11 +70,17 @@ def update(wall: Wall, state, info, live) -> Wall:
     k = state.race.laps_done - 1  # the lap just completed
     under = (k >= state.race.sc_start) & (k < state.race.sc_end)
     need = stints.lap_need(under)
+    burnt = wall.start_fuel - state.res.fuel
+    measured = done & ~served & ~under & (burnt > MIN_LAP_FUEL)
     return Wall(
         age=jnp.where(done, jnp.where(served, 0, wall.age + need), wall.age),
         used=jnp.where(done, wall.used | (1 << wall.lap_compound), wall.used),
         lap_compound=jnp.where(done, state.res.compound.astype(jnp.int32), wall.lap_compound),
         served=jnp.where(done, False, served),
+        burnt=wall.burnt + jnp.where(measured, burnt, 0.0),
+        measured=wall.measured + measured.astype(jnp.int32),
+        start_fuel=jnp.where(done, state.res.fuel, wall.start_fuel),
+        nominal=wall.nominal,
     )
 
 
@@ -65,16 +94,17 @@ def view(state, wall: Wall, stint: StintConfig):
     sc = sc_age > 0
     need = stints.lap_need(sc)
     laps_after = n - 1 - race.laps_done
-    cover = jnp.where(laps_after > 0, res.fuel * stint.tank_laps / jnp.maximum(laps_after, 1), 1.0)
+    fuel_laps = res.fuel / wall.lap_fuel  # green laps of this track the car carries
+    cover = jnp.where(laps_after > 0, fuel_laps / jnp.maximum(laps_after, 1), 1.0)
     bits = jnp.arange(len(COMPOUNDS))
     obs = jnp.concatenate([
-        jnp.stack([res.fuel, res.tire, (n - race.laps_done) / n], axis=-1),
+        jnp.stack([jnp.minimum(fuel_laps / stint.tank_laps, 1.0), res.tire, (n - race.laps_done) / n], axis=-1),
         (res.compound[:, None] == bits).astype(jnp.float32),
         ((wall.used[:, None] >> bits) & 1).astype(jnp.float32),
         jnp.stack([sc.astype(jnp.float32), sc_age / stint.sc_length[1], jnp.zeros_like(res.fuel),
                    jnp.minimum(cover, 1.0)], axis=-1),
     ], axis=-1).astype(jnp.float32)
-    fuel_q = jnp.clip(jnp.round(res.fuel * q).astype(jnp.int32) + need, 0, q)  # at lap start, on the lattice
+    fuel_q = jnp.clip(jnp.round(2.0 * fuel_laps).astype(jnp.int32) + need, 0, q)  # at lap start, on the lattice
     cars = res.fuel.shape[0]
     zero = jnp.zeros((cars,), jnp.int32)
     lattice = StintState(lap=race.laps_done.astype(jnp.int32), on_grid=jnp.zeros((cars,), bool), fuel=fuel_q,
@@ -94,7 +124,10 @@ def grid_view(state, stint: StintConfig):
     return obs, lattice
 
 
-def service(action, stint: StintConfig):
-    """(box (C,) bool, compound (C,) int32, fill level (C,)) of stint actions (C,)."""
+def service(action, stint: StintConfig, wall: Wall | None = None):
+    """(box (C,) bool, compound (C,) int32, fill level (C,)) of stint actions (C,): a fill of k quanta (half-laps)
+    is k / 2 of this track's green laps of fuel (wall None, the grid: the model's), at most a full tank."""
     box, compound, fill = stints.decode_action(action, stint)
-    return box, compound, fill / stint.fuel_quanta
+    if wall is None:
+        return box, compound, fill / stint.fuel_quanta
+    return box, compound, jnp.minimum(0.5 * fill * wall.lap_fuel, 1.0)

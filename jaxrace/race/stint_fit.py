@@ -28,6 +28,18 @@ from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.resources import COMPOUNDS
 
 CLIFF_OFFSETS = (-0.05, 0.0, 0.05, 0.1, 0.15)  # candidate model cliff levels around the physical one
+# The stint race's full env sizes the tank and the tyres per lap (sim.race.RaceParams.lap_sized_m) of a circuit
+# of the generator's mean length, so its tank holds the same laps on every track; the model's tank is the laps
+# a tank holds with FUEL_RESERVE left over, as the tracks and the driving burn a few per cent apart.
+LAP_SIZED_M = 870.0
+FUEL_RESERVE = 0.05
+# The race a fit is measured and priced in: the stint race's default stops (a 20 s stop + the lane's driving,
+# 42 s a tank refuelling, 4 s for the tyres, so a stop's cost grows with the fuel added), its safety cars, and
+# the tank sized per lap. Measured without the safety car and with free service (the stops are priced in `fit`).
+FIT_RACE = {"pit_time": 20.0, "refuel_time": 42.0, "tyre_change_time": 4.0, "sc_rate": 0.058, "sc_stop_share": 0.3,
+            "lap_sized_m": LAP_SIZED_M}
+RACING_TYRE = 0.6  # the model's fuel a lap: laps on sets at least this fresh, as a race is driven (worn sets
+# are slower and burn less: over the whole grid the mean is ~15 % under a racing lap's)
 
 
 def measure_compounds(fuel_grid=lap_tables.DEFAULT_FUEL, tire_grid=lap_tables.DEFAULT_TIRE, *, tracks: int = 8,
@@ -58,8 +70,8 @@ def sc_lap_seconds(*, tracks: int = 8, seed: int = 1000, race_overrides: dict | 
 @dataclasses.dataclass(frozen=True)
 class StintFit:
     params: stints.StintParams
-    tank_laps: int  # green laps on a full tank (StintConfig.tank_laps), rounded from the measured fuel use
-    fuel_per_lap: float  # measured, mean over every grid point and compound
+    tank_laps: int  # green laps on a full tank (StintConfig.tank_laps): whole laps that leave FUEL_RESERVE
+    fuel_per_lap: float  # measured, mean over the completed grid points of every compound on racing sets
     rms_s: dict  # compound -> RMS lap-time residual of the fit (s)
     worst_s: dict  # compound -> largest |residual| (s)
 
@@ -118,7 +130,8 @@ def fit(tables: dict, race, resources, sc_lap_s: float, sc_rate: float | None = 
     fuel_used = np.stack([np.asarray(g["fuel_used"], np.float64) for g in grids])
     tire_used = np.stack([np.asarray(g["tire_used"], np.float64) for g in grids])
     counted = done.reshape((len(COMPOUNDS),) + f.shape)
-    fuel_per_lap = float(fuel_used[counted].mean())
+    racing = counted & (y >= RACING_TYRE)[None]
+    fuel_per_lap = float(fuel_used[racing if racing.any() else counted].mean())
     wear, slopes = [], []
     for c in range(len(COMPOUNDS)):  # wear per lap = w_c (1 + wear_fuel f): a line in f per compound
         slope, intercept = np.polyfit(f[counted[c]], tire_used[c][counted[c]], 1)
@@ -135,7 +148,7 @@ def fit(tables: dict, race, resources, sc_lap_s: float, sc_rate: float | None = 
     rms = {c: round(float(np.sqrt(np.sum(residual[i] ** 2) / max(counted[i].sum(), 1))), 3)
            for i, c in enumerate(COMPOUNDS)}
     worst = {c: round(float(np.max(np.abs(residual[i]))), 3) for i, c in enumerate(COMPOUNDS)}
-    return StintFit(params, max(1, int(round(1.0 / fuel_per_lap))), fuel_per_lap, rms, worst)
+    return StintFit(params, max(1, int(np.floor((1.0 - FUEL_RESERVE) / fuel_per_lap))), fuel_per_lap, rms, worst)
 
 
 def fuel_options_for(tank_laps: int) -> tuple:
@@ -160,3 +173,54 @@ def load_fit(path, config: stints.StintConfig | None = None) -> tuple[stints.Sti
         raise ConfigError(f"{path} is not a stint fit: {err}") from None
     config = stints.StintConfig() if config is None else config
     return dataclasses.replace(config, tank_laps=tank, fuel_options=fuel_options_for(tank)), params
+
+
+def load_fit_race(path) -> dict:
+    """The full env's RaceParams fields a fit.json was measured and priced in (its "race"; {} if it has none):
+    what the strategist's race on track (race.stint_report.env_race) keeps."""
+    import json
+    from pathlib import Path
+
+    try:
+        race = json.loads(Path(path).read_text()).get("race") or {}
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"{path} is not a stint fit: {err}") from None
+    if not isinstance(race, dict):
+        raise ConfigError(f"{path}: the fit's race must be a mapping of RaceParams fields, got {race!r}")
+    return race
+
+
+def measure_and_fit(driver=None, *, tracks: int = 8, seed: int = 1000, tables: dict | None = None,
+                    sc_lap_s: float | None = None) -> tuple[dict, dict]:
+    """(report, tables): the per-compound lap tables of `driver` (an export stem or path; None: the scripted
+    expert) measured in FIT_RACE on `tracks` tracks of the pool `seed`, and the fit of them. report is what
+    fit.json holds (load_fit, load_fit_race read it). tables / sc_lap_s: refit ones measured before."""
+    import time
+
+    from jaxrace.sim.env import EnvConfig, RaceEnv
+
+    start = time.perf_counter()
+    sized = {"lap_sized_m": FIT_RACE["lap_sized_m"]}
+    if tables is None:
+        tables = measure_compounds(tracks=tracks, seed=seed, driver=driver, race_overrides=sized)
+    if sc_lap_s is None:
+        sc_lap_s = sc_lap_seconds(tracks=tracks, seed=seed)
+    params = RaceEnv(EnvConfig()).default_params(**FIT_RACE)
+    result = fit(tables, params.race, params.resources, sc_lap_s)
+    report = {"driver": str(driver) if driver is not None else "expert", "tracks": tracks, "seed": seed,
+              "race": dict(FIT_RACE), "sc_lap_s": sc_lap_s, **result.to_dict(), "wall_s": time.perf_counter() - start}
+    return report, tables
+
+
+def write_fit(out, report: dict, tables: dict) -> None:
+    """OUT/fit.json and OUT/table_<compound>.json."""
+    import json
+    from pathlib import Path
+
+    from jaxrace.io.files import atomic_write_text
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for c, table in tables.items():
+        atomic_write_text(out / f"table_{c}.json", json.dumps(table, indent=1) + "\n")
+    atomic_write_text(out / "fit.json", json.dumps(report, indent=1) + "\n")

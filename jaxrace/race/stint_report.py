@@ -142,9 +142,11 @@ LANE_DRIVING_S = 2.1  # the pit lane's driving loss measured on the full env (ra
 def env_race(params: stints.StintParams, stint: stints.StintConfig, fit_race: dict | None = None) -> dict:
     """The full env's RaceParams fields of the stint race: the stop priced as the model prices it (the lane's
     stationary time = the model's lane loss less the lane's driving), the safety car's rate, length and
-    share. fit_race: the race a fit was measured for (race.stint_fit), whose pit_time is known."""
+    share, and a fit's tank sized per lap. fit_race: the race a fit was measured for (race.stint_fit), whose
+    pit_time and lap_sized_m are known."""
     fit_race = fit_race or {}
     return {
+        "lap_sized_m": float(fit_race.get("lap_sized_m", 0.0)),
         "pit_time": float(fit_race.get("pit_time", float(params.lane_loss_s) - LANE_DRIVING_S)),
         "refuel_time": float(params.refuel_s), "tyre_change_time": float(params.tyre_change_s),
         "sc_stop_share": float(params.sc_stop_share), "sc_rate": float(params.sc_rate),
@@ -155,7 +157,8 @@ def env_race(params: stints.StintParams, stint: stints.StintConfig, fit_race: di
 def stint_report(pair, pit_stem, seeds, laps: int | None, *, mode: str = "physical",
                  sc_rate: float | None = None, fit_race: dict | None = None) -> race_eval.RaceReport:
     """The single-car report of a driver and a stint strategist (pair: race.hierarchical.load_pair's). laps:
-    the strategist's race's (None: that). sc_rate: the safety car's rate on track (None: the model's)."""
+    the strategist's race's (None: that). sc_rate: the safety car's rate on track (None: the model's).
+    fit_race: the full env's race of a fitted model (None: what the export records, race.stint_fit)."""
     import time
 
     from jaxrace.errors import ConfigError
@@ -163,6 +166,7 @@ def stint_report(pair, pit_stem, seeds, laps: int | None, *, mode: str = "physic
 
     start = time.perf_counter()
     stint, params = stint_race(pair.pit_meta)
+    fit_race = pair.pit_meta.get("env_race") if fit_race is None else fit_race
     laps = stint.race_laps if laps is None else laps
     if laps != stint.race_laps:
         raise ConfigError(f"the stint strategist plans a {stint.race_laps}-lap race; got laps {laps}")

@@ -127,7 +127,7 @@ _NON_NEGATIVE = {
     ),
     "race": (
         "pit_time", "refuel_time", "tyre_change_time", "decision_distance", "off_track_limit", "stall_speed",
-        "grid_spacing", "progress_reward", "time_cost", "off_track_cost", "crash_cost", "delta_cost",
+        "grid_spacing", "progress_reward", "time_cost", "off_track_cost", "crash_cost", "delta_cost", "lap_sized_m",
     ),
 }
 
@@ -353,9 +353,10 @@ class RaceEnv:
         car = car.replace(x=xy[:, 0], y=xy[:, 1], speed=speed)
 
         s, lateral, index, seg_heading = jax.vmap(tracks.project, (None, 0, 0))(track, xy, race.index)
-        res = resources.deplete(
-            state.res, cfg.resource_mode, tele.drive_power, tele.tyre_power, car.slide, params.race.dt, params.resources
-        )
+        sized = params.race.lap_sized_m
+        use_scale = jnp.where(sized > 0, sized / track.length, 1.0)
+        res = resources.deplete(state.res, cfg.resource_mode, tele.drive_power, tele.tyre_power, car.slide,
+                                params.race.dt, params.resources, scale=use_scale)
         res = _tree_where(active, res, state.res)
         fuel_empty = (res.fuel <= 0.0) if cfg.resource_mode == "physical" else jnp.zeros_like(active)
         fuel_to = race.box_fuel if cfg.resource_mode == "physical" else jnp.ones_like(race.box_fuel)

@@ -53,6 +53,11 @@ class RaceParams:
     # driver reward: per second, per m/s above the delta under the safety car. Progress pays progress_reward
     # per metre, so a car 1 m/s over the delta earns 0.1 a second more: the cost is three times that
     delta_cost: float = 0.3
+    # 0 (the default): fuel burns and tyres wear per metre driven, so a lap of a long circuit uses more of
+    # both. > 0: a tank and a set are sized per lap of the circuit, as a series sizes a stint's fuel per
+    # circuit: burn and wear are scaled by lap_sized_m / the track's length, so a lap of any circuit uses what
+    # a lap this many metres long does (the stint race's tank holds the same laps on every track).
+    lap_sized_m: float = 0.0
 
 
 @struct.dataclass

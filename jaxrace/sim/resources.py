@@ -120,8 +120,9 @@ def car_effects(res: Resources, mode: str, car_mass, params: ResourceParams):
     return grip, mass, drive
 
 
-def deplete(res: Resources, mode: str, drive_power, tyre_power, slide, dt, params: ResourceParams):
-    """Resources after one step of driving."""
+def deplete(res: Resources, mode: str, drive_power, tyre_power, slide, dt, params: ResourceParams, scale=1.0):
+    """Resources after one step of driving; `scale` multiplies the physical burn and wear (a race that sizes
+    the tank per lap, sim.race.RaceParams.lap_sized_m; paper mode keeps its constant rates)."""
     if mode == "paper":
         fuel = res.fuel - res.fuel_rate * dt
         tire = res.tire - res.tire_rate * dt
@@ -129,8 +130,8 @@ def deplete(res: Resources, mode: str, drive_power, tyre_power, slide, dt, param
         burn = params.fuel_per_mj * drive_power * 1e-6 * dt + params.idle_burn * dt * (res.fuel > 0)
         wear = (params.wear_per_mj * _per_compound(params.compound_wear, res.compound) * tyre_power * 1e-6 * dt
                 * (1.0 + params.slide_wear * slide))
-        fuel = res.fuel - burn
-        tire = res.tire - wear
+        fuel = res.fuel - burn * scale
+        tire = res.tire - wear * scale
     return res.replace(fuel=jnp.clip(fuel, 0.0, 1.0), tire=jnp.clip(tire, 0.0, 1.0))
 
 

@@ -54,6 +54,14 @@ def test_the_pipeline_reports_the_learned_strategist_beside_every_reference(trai
     assert t["hindsight"] <= t["expectimax"] + 1e-3
     assert t["expectimax"] <= min(t["best_fixed_rule"], t["open_loop_plan"]) + 0.5  # 64 races: MC tolerance
     assert len(report["learned_per_seed"]) == 2
+    # the lap-table report's fields, in the stint race's terms
+    assert t["dp_optimal"] == t["expectimax"] and t["best_threshold"] == t["best_fixed_rule"]
+    assert t["expectimax"] <= min(t["never_pit"], t["seed_rule"]) + 0.5
+    assert report["dnf"]["never_pit"] and report["dnf_rate"]["never_pit"] == 1.0  # 8 laps on a 5-lap tank
+    assert report["gap_to_dp"] == pytest.approx(report["gap_to_expectimax"])
+    assert all(len(plan) == SHORT.race_laps + 1 for plan in report["plans"].values())
+    assert np.asarray(report["reward_per_update"]).shape == (2, 4) and len(report["learned_stops_per_seed"]) == 2
+    assert "within_1pct_s" in report and 0.0 <= report["best_threshold_theta"] <= 1.0
     meta = json.loads((tmp_path / "pit.json").read_text())
     assert meta["network"]["n_actions"] == SHORT.num_actions and meta["network"]["obs_dim"] == SHORT.obs_dim
 
@@ -78,11 +86,16 @@ def test_bad_stint_race_input_exits_2_naming_the_field(tmp_path, capsys, flags, 
     assert not (tmp_path / "pit.npz").exists()
 
 
-def test_stint_race_flags_need_the_stint_preset(tmp_path, capsys):
+def test_stint_race_flags_need_the_stint_preset_and_lap_table_flags_the_lap_table(tmp_path, capsys):
+    """The stint race is `train pit`'s default; the lap-table race is --preset fast (or paper)."""
     from jaxrace import cli
 
-    assert cli.main(["train", "pit", "--out", str(tmp_path), "--sc-rate", "0.1"]) == 2
+    assert cli.main(["train", "pit", "--preset", "fast", "--out", str(tmp_path), "--sc-rate", "0.1"]) == 2
     assert "--preset stints" in capsys.readouterr().err
+    for flags in (["--table", "expert"], ["--reward", "paper"]):
+        assert cli.main(["train", "pit", "--out", str(tmp_path), *flags]) == 2
+        assert "--preset fast" in capsys.readouterr().err
+    assert not (tmp_path / "pit.npz").exists()
 
 
 SEEDS_SPLIT_CHILD = """

@@ -86,7 +86,7 @@ def test_cli_refuses_to_overwrite_and_non_directory_out(tmp_path, capsys):
 
 
 def test_cli_trains_exports_and_reports(tmp_path, capsys):
-    code = cli.main(["train", "pit", "--seeds", "2", "--out", str(tmp_path), "--json"])
+    code = cli.main(["train", "pit", "--preset", "fast", "--seeds", "2", "--out", str(tmp_path), "--json"])
     assert code == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     t = report["t_total"]

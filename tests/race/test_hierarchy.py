@@ -124,3 +124,22 @@ def test_mean_ci95_and_paired():
     p = race_eval.paired(entry([100.0, 110.0, None]), entry([102.0, None, 90.0]))
     assert p.tracks == 1 and p.mean_diff_s == pytest.approx(2.0) and p.pct == pytest.approx(2.0)
     assert p.dnf_a == 1 and p.dnf_b == 1 and p.to_dict()["tracks"] == 1
+
+
+def test_behind_the_safety_car_the_lap_table_strategist_reads_the_last_green_lap():
+    """The lap-table strategist reads a lap's fuel, wear and pace as the car's: behind the safety car they are
+    the field's crawl, so the last green lap's stand in until it goes in."""
+    from types import SimpleNamespace
+
+    green = jnp.asarray([[0.5, 0.6, 0.3, 0.10, 0.08, 1.0]])
+    crawl = jnp.asarray([[0.45, 0.57, 0.2, 0.04, 0.03, 1.6]])
+    held = jnp.zeros((1, 3))
+    race = lambda lap: SimpleNamespace(laps_done=jnp.asarray([lap]), sc_start=jnp.asarray([3]),  # noqa: E731
+                                       sc_end=jnp.asarray([5]))
+    obs, held = hierarchy.green_rates(green, held, race(2), jnp.asarray([True]))
+    np.testing.assert_allclose(obs, green)
+    obs, held = hierarchy.green_rates(crawl, held, race(3), jnp.asarray([True]))
+    np.testing.assert_allclose(obs[0, :3], crawl[0, :3])  # the levels are the car's own
+    np.testing.assert_allclose(obs[0, 3:], green[0, 3:])  # the lap's rates and pace: the last green lap's
+    obs, _ = hierarchy.green_rates(crawl, held, race(5), jnp.asarray([True]))  # it has gone in
+    np.testing.assert_allclose(obs, crawl)

@@ -52,7 +52,7 @@ def test_calibrate_cli_writes_a_table_train_pit_reads(tmp_path, capsys):
         ["calibrate", "--fuel-grid", "1,0.5"],
         ["calibrate", "--tire-grid", "0.5"],
         ["calibrate", "--tire-grid", "a,b"],
-        ["train", "pit", "--table", "/no/such/table.json"],
+        ["train", "pit", "--preset", "fast", "--table", "/no/such/table.json"],
     ],
 )
 def test_bad_table_input_exits_2(argv, tmp_path, capsys):
@@ -63,5 +63,5 @@ def test_bad_table_input_exits_2(argv, tmp_path, capsys):
 def test_train_pit_rejects_a_file_that_is_not_a_table(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
-    assert cli.main(["train", "pit", "--table", str(bad), "--out", str(tmp_path / "run")]) == 2
+    assert cli.main(["train", "pit", "--preset", "fast", "--table", str(bad), "--out", str(tmp_path / "run")]) == 2
     assert "not a lap table" in capsys.readouterr().err

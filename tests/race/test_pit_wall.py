@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrace.race import evaluate, hierarchy
+from jaxrace.race import evaluate, hierarchy, pit_wall
 from jaxrace.race.hierarchy import PitStrategy
 from jaxrace.sim import stint_references as R
 from jaxrace.sim import stints
@@ -51,11 +51,13 @@ def test_the_plan_sets_the_grid_and_the_stop_serves_its_compound_and_fill():
     assert log.pitted[0].tolist() == [False, True, False, False]
     assert [COMPOUNDS[c] for c in log.compound[0]] == ["soft", "hard", "hard", "hard"]
     assert 0.3 < log.fuel_at_line[0, 0] < 0.5  # started on half a tank
-    assert log.fuel_at_line[0, 1] > 0.97  # filled to full in the pit, before the line
+    # "fill 1" is a full model tank, tank_laps green laps of this track's fuel as the wall measured it on lap 1
+    filled = min(1.0, STINT.tank_laps * (0.5 - log.fuel_at_line[0, 0]) * (1 + pit_wall.FUEL_MARGIN))
+    assert filled - 0.03 < log.fuel_at_line[0, 1] <= filled  # filled in the pit, before the line
     assert log.tire_at_line[0, 1] > 0.97
     # the stop put in what the tank lacked (more than at lap 1's line, by under a lap's use), on its lap only
     added, after_lap_1 = log.fuel_added[0], log.fuel_at_line[0, 0]
-    assert 1.0 - after_lap_1 < added[1] < 1.0 - after_lap_1 + 0.25
+    assert filled - after_lap_1 < added[1] < filled - after_lap_1 + 0.25
     assert added[[0, 2, 3]].sum() == 0.0
 
 
@@ -70,3 +72,30 @@ def test_under_a_safety_car_the_plan_s_window_brings_the_stop_forward():
     assert int(early.sc_start[0]) == 1 and early.pitted[0].tolist() == [False, True, False, False]
     assert early.finished[0] and early.stops[0] == 1  # no stop brought forward that the plan does not have
     assert early.pit_time[0] == pytest.approx(float(PARAMS.race.pit_time * PARAMS.race.sc_stop_share), rel=1e-4)
+
+
+def test_the_wall_counts_fuel_in_green_laps_of_the_track():
+    """A track (or a driver) that burns more than the model's lap reads as less fuel on the lattice, and a fill
+    of k half-laps puts in k / 2 of the track's laps (capped at a full tank)."""
+    _, state = ENV.reset(jax.random.PRNGKey(0), PARAMS)
+    state = state.replace(res=state.res.replace(fuel=jnp.full((1,), 0.5)))
+    wall = pit_wall.start(state.res, STINT)
+    assert float(wall.lap_fuel[0]) == pytest.approx(1.0 / STINT.tank_laps)  # the model's until a lap is driven
+    _, nominal = pit_wall.view(state, wall, STINT)
+    hungry_wall = wall.replace(burnt=jnp.full((1,), 0.5 / (1 + pit_wall.FUEL_MARGIN)), measured=jnp.full((1,), 2))
+    _, hungry = pit_wall.view(state, hungry_wall, STINT)  # two laps measured at 0.25 (with the margin)
+    need = 2  # a green lap's quanta, added back: the lattice holds the fuel at the lap's start
+    assert int(nominal.fuel[0]) == 8 + need and int(hungry.fuel[0]) == 4 + need  # 4 laps of 0.125, 2 of 0.25
+    fills = jnp.asarray([0, stints.box_action("medium", 0.5, STINT),
+                         stints.box_action("medium", 1.0, STINT)])
+
+    def burning(per_lap):
+        burnt = jnp.full((3,), per_lap / (1 + pit_wall.FUEL_MARGIN))
+        return wall.replace(burnt=burnt, measured=jnp.ones((3,), jnp.int32))
+
+    box, _, level = pit_wall.service(fills, STINT, burning(0.1))
+    assert box.tolist() == [False, True, True]
+    np.testing.assert_allclose(np.asarray(level[1:]), [0.4, 0.8], rtol=1e-6)  # 4 and 8 laps of 0.1
+    _, _, capped = pit_wall.service(fills, STINT, burning(0.2))
+    assert float(capped[2]) == 1.0
+

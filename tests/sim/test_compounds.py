@@ -166,3 +166,22 @@ def test_load_sensitivity_makes_a_full_tank_slower_at_the_limit():
     np.testing.assert_allclose(grip(loaded, 1.0), PARAMS.car.mass / (PARAMS.car.mass + PARAMS.resources.fuel_mass),
                                rtol=1e-6)
     assert grip(PARAMS, 1.0) == 1.0
+
+
+def test_a_lap_sized_tank_scales_burn_and_wear_by_the_track_length():
+    """RaceParams.lap_sized_m: sized to the track's own length the race is the metre-sized one; sized to
+    half of it, the car burns and wears half as much (the stint race's tank holds the same laps everywhere)."""
+    _, state = ENV.reset(KEY, PARAMS)
+    length = float(state.track.length)
+    steps = 1500
+    plain, _ = drive_expert(PARAMS, steps)
+    same, _ = drive_expert(PARAMS.replace(race=PARAMS.race.replace(lap_sized_m=length)), steps)
+    half, _ = drive_expert(PARAMS.replace(race=PARAMS.race.replace(lap_sized_m=0.5 * length)), steps)
+    np.testing.assert_allclose(np.asarray(same.res.fuel), np.asarray(plain.res.fuel), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(same.car.x), np.asarray(plain.car.x), rtol=1e-5)
+    for field in ("fuel", "tire"):
+        used, halved = 1.0 - float(getattr(plain.res, field)[0]), 1.0 - float(getattr(half.res, field)[0])
+        assert used > 0.05
+        np.testing.assert_allclose(halved, 0.5 * used, rtol=0.03)
+    with pytest.raises(ValueError, match="lap_sized_m"):
+        validate_params(PARAMS.replace(race=PARAMS.race.replace(lap_sized_m=-1.0)))
