@@ -66,10 +66,10 @@ def stint_pit_preset(stint: StintConfig | None = None) -> PitTrainConfig:
     """The strategist on the stint race (sim.stints: compounds, fuel load, safety cars): each rollout is one
     whole race per env (the grid decision and every lap). Sixteen actions, where a good plan differs from a
     worse one by a few seconds of ~900 behind random safety cars: two epochs of many small minibatches and more
-    entropy than the lap-table preset, on a small network; ~58 s of training for 8 seeds on 2 cores with
+    entropy than the lap-table preset, on a small network; ~50 s of training for 8 seeds on 2 cores with
     --devices 2 (the settings measured against each other: experiments/results/stint_strategist.txt)."""
     stint = StintConfig() if stint is None else stint
-    return PitTrainConfig(num_envs=1024, num_steps=stint.race_laps + 1, num_updates=145, hidden=(32, 32), stint=stint,
+    return PitTrainConfig(num_envs=1024, num_steps=stint.race_laps + 1, num_updates=160, hidden=(32, 32), stint=stint,
                           ppo=ppo.PPOConfig(learning_rate=3e-3, gamma=1.0, gae_lambda=0.95, ent_coef=0.03,
                                             num_epochs=2, num_minibatches=64))
 
