@@ -124,6 +124,11 @@ _STYLE = {  # by entry kind: colour, marker, line style: entries that drive the 
     Kind.NEVER_PIT: ("tab:gray", "x", "-"),
     Kind.EXPERT: ("tab:green", "D", "-"),
     Kind.VERSUS: ("tab:orange", "P", "--"),
+    # the stint race's references (race.stint_report.Kind)
+    "expectimax": ("black", "s", "--"),
+    "best_fixed_rule": ("tab:blue", "^", "-."),
+    "open_loop_plan": ("tab:purple", "v", ":"),
+    "open_loop_plan_sc_box": ("tab:orange", "P", "--"),
 }
 _WIDTH = {Kind.HIERARCHICAL: 3.0}
 
@@ -137,33 +142,48 @@ def _pyplot():
     return plt
 
 
+def _stints(race) -> list:
+    """The compounds a race ran, stint by stint: the start set, then the set of each stop."""
+    laps = race.laps
+    return ([laps[0].compound] if laps else []) + [r.compound for r in laps[1:] if r.pit]
+
+
 def write_race_lap_times(path, report: RaceReport, track_index: int = 0) -> None:
-    """Lap time per lap of each main entry on one track of a race report; laps with a stop are filled."""
+    """Lap time per lap of each main entry on one track of a race report; laps with a stop are filled, and
+    where sets differ the stop is marked with the compound it fitted (S, M, H) and the legend lists the stints."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(9, 4.8))
+    fig, ax = plt.subplots(figsize=(9, 6.2))
     seed = report.seeds[track_index]
+    compounds = any(r.compound != "medium" for row in report.main_entries for r in row.races[track_index].laps)
     for row in report.main_entries:
         race = row.races[track_index]
         colour, marker, style = _STYLE.get(row.kind, (None, "o", "-"))
         laps = [r.lap for r in race.laps]
         times = [r.lap_time_s for r in race.laps]
         total = "DNF" if race.t_total_s is None else f"T_total {race.t_total_s:.1f} s"
+        sets = f": {'-'.join(c[0].upper() for c in _stints(race))}" if compounds else ""
         line, = ax.plot(laps, times, marker=marker, color=colour, mfc="none", ls=style,
                         lw=_WIDTH.get(row.kind, 1.3),
-                        label=f"{row.name} ({total}, {race.stops} stops)")
-        pits = [(r.lap, r.lap_time_s) for r in race.laps if r.pit]
+                        label=f"{row.name} ({total}, {race.stops} stops{sets})")
+        pits = [r for r in race.laps if r.pit]
         if pits:
-            ax.plot(*zip(*pits), marker=marker, ls="none", color=line.get_color(), ms=9)
+            ax.plot([r.lap for r in pits], [r.lap_time_s for r in pits], marker=marker, ls="none",
+                    color=line.get_color(), ms=9)
+            if compounds:
+                for r in pits:
+                    ax.annotate(r.compound[0].upper(), (r.lap, r.lap_time_s), textcoords="offset points",
+                                xytext=(6, 4), fontsize=8, color=line.get_color(), fontweight="bold")
     under = sorted({lap for row in report.main_entries for lap in row.races[track_index].safety_car_laps})
     if under:  # one draw per track: every entry met the same safety car
         ax.axvspan(under[0] - 0.5, under[-1] + 0.5, color="gold", alpha=0.25, lw=0,
                    label=f"safety car (laps {under[0]}-{under[-1]})")
     ax.set_xlabel("lap")
-    ax.set_ylabel("lap time (s, simulated; a stop adds the 15 s pit time)")
-    ax.set_title(f"Lap times, track {seed}, {report.laps} laps (filled marker = pit stop in that lap)", fontsize=10)
+    ax.set_ylabel("lap time (s, simulated; a stop adds its pit time)")
+    what = "filled marker = pit stop in that lap" + (", S/M/H = the set it fitted" if compounds else "")
+    ax.set_title(f"Lap times, track {seed}, {report.laps} laps ({what})", fontsize=10)
     ax.set_xticks(range(1, report.laps + 1))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="center left")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -199,7 +219,7 @@ def write_race_resources(path, report: RaceReport, track_index: int = 0) -> None
     axes[0].set_ylabel("fuel (% of a tank)")
     axes[1].set_ylabel("tire (% of a new set)")
     axes[1].set_xlabel("race time (s, simulated)")
-    axes[0].set_title(f"Fuel and tire over the race, track {seed} (gap then refill = the 15 s pit stop; "
+    axes[0].set_title(f"Fuel and tire over the race, track {seed} (gap then refill = the pit stop; "
                       "dotted = car leaves the box)", fontsize=10)
     for ax in axes:
         ax.set_ylim(0, 102)
