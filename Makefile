@@ -31,7 +31,8 @@ train: $(STAMP)  ## train the racing driver, the lap table measured on it, the s
 # make race RACE=laps: the lap-table race of round one (box or stay out), the racing joint pair beside the pair
 # trained apart on track 1000, a safety car on laps 3-4
 RACE ?= stints
-RACE_stints = --driver experiments/pretrained/stints/driver.npz --pit experiments/pretrained/stints/pit.npz --seeds 1000-1004
+RACE_stints = --driver experiments/pretrained/stints/driver.npz --pit experiments/pretrained/stints/pit.npz --seeds 1000-1004 \
+	--gif runs/race/pit_lap.gif
 RACE_laps = --driver experiments/pretrained/racing/joint/driver.npz --pit experiments/pretrained/racing/joint/pit.npz \
 	--versus experiments/pretrained/racing/driver.npz,experiments/pretrained/racing/pit.npz \
 	--table experiments/pretrained/racing/lap_table.json --seed 1000 --sc-rate 0.1 --gif runs/race/pit_lap.gif

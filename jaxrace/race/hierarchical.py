@@ -215,10 +215,11 @@ def race_report(driver: Path, pit: Path, seeds: list[int], laps: int | None, *, 
         for name in ("versus", "human"):
             if report_options.get(name) is not None:
                 raise ConfigError(f"{name} belongs to the lap-table strategist's report, not yet to a stint one")
-        if table is not None or gif is not None:
-            raise ConfigError("a stint strategist's report plans on its own race: no lap table, and no GIF yet")
+        if table is not None:
+            raise ConfigError("a stint strategist's report plans on its own race: no lap table")
         report = stint_report.stint_report(pair, pit, seeds, laps, mode=mode, sc_rate=report_options.get("sc_rate"))
         report = report.with_about(driver=str(driver) + ".npz")
+        laps = report.laps
     else:
         tables = resolve_tables(table, pit, mode)
         options = {**report_options, "sc_rate": report_options.get("sc_rate") or 0.0}
@@ -231,6 +232,11 @@ def race_report(driver: Path, pit: Path, seeds: list[int], laps: int | None, *, 
         if figures is not None:
             figures.race_plots(out, report)
     if gif is not None and figures is not None:
-        report = report.with_about(gif=figures.pit_lap_gif(Path(gif), seeds[0], laps,
-                                                           **pit_lap_race(pair, tables, mode)))
+        if is_stint_pit(pair.pit_meta):
+            from jaxrace.race import stint_report
+
+            race = stint_report.gif_race(pair, mode, report_options.get("sc_rate"))
+        else:
+            race = pit_lap_race(pair, tables, mode)
+        report = report.with_about(gif=figures.pit_lap_gif(Path(gif), seeds[0], laps, **race))
     return report, text

@@ -188,3 +188,20 @@ def stint_report(pair, pit_stem, seeds, laps: int | None, *, mode: str = "physic
         driver_table=f"the stint race of the strategist's export ({stint.race_laps} laps, a {stint.tank_laps}-lap "
                      f"tank)", expert_table="the same race", sc_rate=race_fields["sc_rate"], stint_race=race_fields,
         wall_s=time.perf_counter() - start)
+
+
+def gif_race(pair, mode: str = "physical", sc_rate: float | None = None) -> dict:
+    """The keyword arguments of a pit-lap GIF of the learned pair (figures.pit_lap_gif(path, seed, laps, **these)):
+    the stint strategist through the pit wall, in its race on track, with the report's safety-car draws."""
+    from jaxrace.learn.artifacts import saved_track_config, stint_race
+
+    stint, params = stint_race(pair.pit_meta)
+    if sc_rate is not None:
+        params = params.replace(sc_rate=jnp.asarray(sc_rate, jnp.float32))
+    (_, learned), *_ = lineup(stint, params)
+    dt, repeat = 0.02, pair.race["driver_env"]["action_repeat"]
+    race = {k: pair.race[k] for k in ("actor", "actor_params", "driver_env", "pit_net")}
+    return {**race, "pit_params": (learned, pair.race["pit_params"]), "track_cfg": saved_track_config(pair.meta),
+            "mode": mode, "stint": stint, "stint_policy": make_policy(pair.race["pit_net"], stint, params),
+            "race_fields": env_race(params, stint, pair.pit_meta.get("env_race")),
+            "max_decisions": int(np.ceil(stint.race_laps * 3.0 * float(params.base_lap_s) / (dt * repeat)))}

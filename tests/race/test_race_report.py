@@ -141,11 +141,13 @@ def test_a_safety_car_race_marks_its_laps_and_every_entry_meets_the_same_one(exp
     assert laps[1]["lap_time_s"] > laps[0]["lap_time_s"]  # a lap at the delta is slower than the grid lap
 
 
-def test_a_stint_strategist_races_its_lineup_with_compounds_fuel_and_the_safety_car(exports, capsys):
+def test_a_stint_strategist_races_its_lineup_with_compounds_fuel_and_the_safety_car(exports, tmp_path, capsys):
     args = ["race", "--driver", str(exports / "driver.npz"), "--pit", str(exports / "stint_pit.npz"), "--seed",
             str(SEED), "--sc-rate", "1", "--json"]
-    assert cli.main(args) == 0
+    gif = tmp_path / "stint.gif"
+    assert cli.main(args + ["--gif", str(gif)]) == 0
     report = _json(capsys)
+    assert gif.stat().st_size > 0 and report["gif"]["frames"] > 0  # the pit-stop lap of the learned pair
     assert report["laps"] == 3 and report["stint_race"]["refuel_time"] == 20.0  # the strategist's race
     kinds = [e["kind"] for e in report["entries"]]
     assert kinds == ["hierarchical", "expectimax", "best_fixed_rule", "open_loop_plan", "open_loop_plan_sc_box",
