@@ -11,7 +11,10 @@ from jaxrace.cli.args import UsageError, check_out_dir, export_stem, figures, pa
 from jaxrace.errors import ResumeError  # the library's message names the file; the face adds the flag
 
 LAYERS = ("driver", "pit", "all", "joint")
-PIT_PRESETS = ("stints", "fast", "paper")  # stints (the default): the stint race (sim.stints), not the lap table
+# stints (the default): the stint race (sim.stints), not the lap table; two-compounds: the same race with the
+# rule that a race must use two compounds (--two-compounds); fast, paper: the lap-table race
+PIT_PRESETS = ("stints", "two-compounds", "fast", "paper")
+STINT_PRESETS = ("stints", "two-compounds")
 DRIVER_POSTFIX = {"phase": ("phase", "s"), "sps": ("decisions_per_s", ".0f"), "ret": ("episode_return", ".1f"),
                   "laps": ("laps", ".0f"), "lap_s": ("lap_time", ".1f"), "crash": ("crash_rate", ".2f")}
 JOINT_POSTFIX = {"sps": ("decisions_per_s", ".0f"), "lap_s": ("lap_time", ".1f"), "calls": ("pit_decisions_sum", ".0f"),
@@ -251,7 +254,7 @@ def _train_pit(args) -> dict:
         raise UsageError(f"--out {out_dir} exists and is not a directory")
     if not args.force and (npz_path.exists() or json_path.exists()):
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
-    if args.preset == "stints":
+    if args.preset in STINT_PRESETS:
         for flag in ("table", "reward"):
             if getattr(args, flag) is not None:
                 raise UsageError(f"--{flag} belongs to the lap-table race (--preset fast or paper); the default "
@@ -291,7 +294,7 @@ def _train_stint_pit(args, out_dir: Path) -> dict:
             race["fuel_options"] = tuple(float(x) for x in args.fuel_options.split(","))
         except ValueError:
             raise UsageError(f"--fuel-options must be numbers separated by commas, got {args.fuel_options!r}") from None
-    if args.two_compounds:
+    if args.two_compounds or args.preset == "two-compounds":
         race["require_two_compounds"] = True
     stint = StintConfig(**race)  # a bad level raises a ConfigError naming the field
     params, env_race = stints.default_params(), None

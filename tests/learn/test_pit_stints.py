@@ -92,7 +92,7 @@ def test_stint_race_flags_need_the_stint_preset_and_lap_table_flags_the_lap_tabl
 
     assert cli.main(["train", "pit", "--preset", "fast", "--out", str(tmp_path), "--sc-rate", "0.1"]) == 2
     assert "--preset stints" in capsys.readouterr().err
-    for flags in (["--table", "expert"], ["--reward", "paper"]):
+    for flags in (["--table", "expert"], ["--reward", "paper"], ["--preset", "two-compounds", "--table", "expert"]):
         assert cli.main(["train", "pit", "--out", str(tmp_path), *flags]) == 2
         assert "--preset fast" in capsys.readouterr().err
     assert not (tmp_path / "pit.npz").exists()
