@@ -86,6 +86,7 @@ def stint_phase(out: Path, driver_config, *, seed: int = 0, callbacks_for=_no_ca
     """OUT/stints: the run's driver (OUT/driver) fine-tuned for the stint race (STINT_DRIVER), the race fitted
     to it (fit.json, race.stint_fit), the stint strategist trained on it (pit.npz) and its race report on
     STINT_RACE_SEEDS (race/). Returns {"driver", "fit", "pit", "race"} reports."""
+    from jaxrace.errors import MeasurementError
     from jaxrace.learn.presets import stint_pit_preset
     from jaxrace.pipeline.pit_stints import train_stint_pit
     from jaxrace.race import stint_fit
@@ -96,7 +97,11 @@ def stint_phase(out: Path, driver_config, *, seed: int = 0, callbacks_for=_no_ca
     driver = train_driver(config, folder, seed=seed, init_from=out / "driver", devices=devices,
                           callbacks=callbacks_for("driver", folder), should_stop=should_stop, figures=figures)
     say("fitting the stint race to it (a lap table per compound) ...")
-    fit, tables = stint_fit.measure_and_fit(folder / "driver")
+    try:
+        fit, tables = stint_fit.measure_and_fit(folder / "driver")
+    except MeasurementError as err:  # a driver too weak to lap the grid: no stint race, and the report says why
+        say(f"  {err}; no stint race")
+        return {"driver": driver, "skipped": str(err)}
     stint_fit.write_fit(folder, fit, tables)
     stint, params = stint_fit.load_fit(folder / "fit.json")
     pit = train_stint_pit(folder, stint_pit_preset(stint), params=params, env_race=fit["race"], seed=seed,
@@ -183,7 +188,9 @@ def race_report_markdown(report: dict) -> str:
                   race["text"].split("\n", 2)[-1].strip(), "",
                   "Plots: `race/race_lap_times.png`, `race/race_resources.png`; GIF: `race/pit_lap.gif`.", ""]
     stints = report.get("stints")
-    if stints:
+    if stints and stints.get("skipped"):
+        lines += ["## The stint race (`stints/`)", f"- not raced: {stints['skipped']}", ""]
+    elif stints:
         sp, fit = stints["pit"], stints["fit"]
         st = sp["t_total"]
         lines += ["## The stint race (`stints/`): compounds, fuel load, safety cars",

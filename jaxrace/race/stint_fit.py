@@ -113,6 +113,10 @@ def fit(tables: dict, race, resources, sc_lap_s: float, sc_rate: float | None = 
     # the fit leaves them out
     done = np.concatenate([np.asarray(tables[c].get("completed_fraction", np.ones(f.shape)), np.float64).reshape(-1)
                            for c in COMPOUNDS]) > 0
+    empty = [c for c, block in zip(COMPOUNDS, done.reshape(len(COMPOUNDS), -1)) if block.sum() < 3]
+    if empty:  # a line per compound needs points: a driver that laps none of a compound's grid has no table
+        raise MeasurementError(f"the stint fit needs completed grid laps on every compound; the driver completed "
+                               f"fewer than 3 on {empty}")
     best = None
     for offsets in np.array(np.meshgrid(*[CLIFF_OFFSETS] * len(COMPOUNDS))).T.reshape(-1, len(COMPOUNDS)):
         cliffs = np.clip(np.asarray(physical_cliff) + offsets, 0.05, 0.9)

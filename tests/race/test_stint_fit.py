@@ -60,6 +60,10 @@ def test_noise_shows_in_the_residuals_and_a_missing_compound_is_named():
     del tables["hard"]
     with pytest.raises(MeasurementError, match="hard"):
         stint_fit.fit(tables, RaceParams(), ResourceParams(), sc_lap_s=45.0)
+    tables = model_tables()  # a driver that laps none of the soft grid: named, not a numpy error
+    tables["soft"]["completed_fraction"] = np.zeros((len(FUEL), len(TIRE))).tolist()
+    with pytest.raises(MeasurementError, match="soft"):
+        stint_fit.fit(tables, RaceParams(), ResourceParams(), sc_lap_s=45.0)
 
 
 def test_a_saved_fit_loads_as_a_race_with_its_tank_and_bad_files_are_refused(tmp_path, capsys):
