@@ -115,7 +115,7 @@ def pit_metadata(hidden, obs_dim: int, config, n_actions: int = 2, **extra) -> d
 def load_pit(stem: Path, stints_ok: bool = False):
     """(PitMLP, params, metadata) from a strategist export. stints_ok: also a strategist of the stint race
     (13 inputs, a box action per compound and fill; `stint_race` rebuilds its race), for the races that read
-    the car through the pit wall (race.pit_wall)."""
+    the car through the pit wall (sim.pit_wall)."""
     meta = export.load_metadata(stem)
     if meta.get("layer") != "pit":
         raise ExportError(f"{stem}.json is not a strategist export (layer {meta.get('layer')!r})")

@@ -311,7 +311,9 @@ class DriverTrainer:
         """num_steps decisions in every env. beta = probability that an env executes the expert's action.
 
         strategist: None (box calls at random, box_request_rate) or an object whose
-        `decide(side, env_state, key) -> (box (B,), side, record)` calls the stops and whose
+        `decide(side, env_state, key) -> (box (B,), service (B, 2) or None, side, record, env_state)` calls the
+        stops (service: the stop's compound and fuel level; env_state: as given, or with a grid decision's set
+        and load on a new episode's car) and whose
         `observe(side, before, after, info, done) -> (side, record)` follows the race; its records come back
         as a third trajectory (time-major) and `runner.side` carries its state."""
         cfg = self.config
@@ -321,9 +323,9 @@ class DriverTrainer:
             env_state, obs, done, lstm, ep_ret, side, key = carry
             key, k_act, k_env, k_mix, k_box = jax.random.split(key, 5)
             frame, features = obs.frame[:, 0], obs.features[:, 0]
-            box, decided = None, {}
+            box, service, decided = None, None, {}
             if strategist is not None:
-                box, side, decided = strategist.decide(side, env_state, k_box)
+                box, service, side, decided, env_state = strategist.decide(side, env_state, k_box)
             elif cfg.box_request_rate > 0:
                 box = (_approaching_pit(env_state, env_params)
                        & (jax.random.uniform(k_box, (cfg.num_envs,)) < cfg.box_request_rate)).astype(jnp.float32)
@@ -346,8 +348,11 @@ class DriverTrainer:
                 executed = action
             keys = jax.random.split(k_env, cfg.num_envs)
             before = env_state
+            env_action = to_env_action(executed, box)
+            if service is not None:  # the stop's compound and fuel level (sim.env's service columns)
+                env_action = jnp.concatenate([env_action, service], axis=-1)
             obs, env_state, reward, new_done, info = jax.vmap(self.wrapped.step, (0, 0, 0, None))(
-                keys, env_state, to_env_action(executed, box)[:, None, :], env_params
+                keys, env_state, env_action[:, None, :], env_params
             )
             reward = reward[:, 0]
             if not cfg.pit_time_in_reward:  # give back the stop's seconds the env charged

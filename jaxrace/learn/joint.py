@@ -180,8 +180,9 @@ class JointTrainer(DriverTrainer):
         # a macro step's reward carries one reference lap's clock back: returns stay O(1) per call
         lap_reference = env_state.track.length / LAP_REFERENCE_SPEED
         record = {"pit_obs": obs, "pit_action": action, "pit_log_prob": log_prob, "pit_value": value,
-                  "decided": side.due, "pit_credit": jnp.where(side.due, lap_reference, 0.0)}
-        return box.astype(jnp.float32), side.replace(due=jnp.zeros_like(side.due), reference=reference), record
+                  "decided": side.due, "pit_boxed": box, "pit_credit": jnp.where(side.due, lap_reference, 0.0)}
+        side = side.replace(due=jnp.zeros_like(side.due), reference=reference)
+        return box.astype(jnp.float32), None, side, record, env_state
 
     def observe(self, side: Strategist, before, after, info, done):
         cfg = self.joint
@@ -203,11 +204,15 @@ class JointTrainer(DriverTrainer):
         return side.replace(due=due, reference=reference), record
 
     # ----------------------------------------------------------------------------------------- update
-    def _pit_update(self, side: Strategist, last_env_state, stream, update_index):
+    def _bootstrap_obs(self, side, env_state):
+        """The strategist's observation of the state after the rollout (its value bootstraps open calls)."""
+        return self._pit_obs(env_state, side.reference)
+
+    def _pit_update(self, side, last_env_state, stream, update_index):
         """num_epochs full-batch PPO steps on the rollout's calls (a few dozen: no minibatches)."""
         cfg = self.joint
         params = side.train_state.params
-        _, last_value = self.pit_net.apply(params, self._pit_obs(last_env_state, side.reference))
+        _, last_value = self.pit_net.apply(params, self._bootstrap_obs(side, last_env_state))
         rewards = -(stream["pit_seconds"] - stream["pit_credit"]) / cfg.reward_scale_s
         advantages, returns = macro_gae(
             rewards, stream["pit_value"], stream["decided"], stream["pit_terminated"], stream["pit_truncated"],
@@ -239,10 +244,15 @@ class JointTrainer(DriverTrainer):
         decisions = mask.sum()
         metrics.update({
             "pit_decisions": decisions,
-            "pit_box_rate": jnp.sum(mask & (stream["pit_action"] == 1)) / jnp.maximum(decisions, 1),
+            "pit_box_rate": jnp.sum(mask & stream["pit_boxed"]) / jnp.maximum(decisions, 1),
             "pit_dnfs": stream["pit_dnf"].sum(),
+            **self._pit_metrics(stream),
         })
         return side.replace(train_state=state), metrics
+
+    def _pit_metrics(self, stream) -> dict:
+        """A strategist's own counts beside the shared ones (none here)."""
+        return {}
 
     def make_chunk(self, imitation: bool = False):
         """Jitted `updates_per_chunk` updates of both layers: (runner, env_params, profiles, chunk_index) ->

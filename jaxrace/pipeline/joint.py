@@ -1,6 +1,11 @@
 """A joint training run: both layers trained together (jaxrace.learn.joint) in the chunked loop, warm-started
 from the exports of the layers trained apart. Writes OUT/driver.npz + .json (the actor, reading the box state),
-OUT/pit.npz + .json (the strategist, 6 inputs), OUT/resume.npz after every chunk and OUT/train.json."""
+OUT/pit.npz + .json (the strategist), OUT/resume.npz after every chunk and OUT/train.json.
+
+The strategist export decides the race: a lap-table one (6 inputs, box or stay out) trains on 10-lap races; a
+stint one (jaxrace.learn.joint_stints: compound and fuel at every stop, safety cars) on its own race, the one
+its export records (a fitted race's stop price and lap-sized tank included), and its export records that race
+again, so `jaxrace race --pit OUT/pit` races the joint pair in it."""
 
 from __future__ import annotations
 
@@ -15,8 +20,9 @@ import numpy as np
 from jaxrace.errors import ConfigError
 from jaxrace.io import export
 from jaxrace.io.files import atomic_write_text
-from jaxrace.learn import artifacts, joint, loop
+from jaxrace.learn import artifacts, joint, joint_stints, loop
 from jaxrace.learn.distributed import env_devices, gather
+from jaxrace.race.stint_report import env_race
 
 SUMMED = ("pit_decisions", "pit_dnfs", "pit_stops", "laps", "episodes")  # counts: summed over the chunk
 
@@ -33,6 +39,13 @@ def summarise_chunk(metrics) -> dict:
     return {**{k: _finite_mean(v) for k, v in metrics.items()}, **sums}
 
 
+def on_stint_race(config: joint.JointConfig, pit_meta: dict) -> joint_stints.StintJointConfig:
+    """The joint config on the stint race a strategist export was trained on (its fitted race, if any)."""
+    stint, params = artifacts.stint_race(pit_meta)
+    fields = env_race(params, stint, pit_meta.get("env_race"))
+    return joint_stints.stint_joint_config(stint, float(params.base_lap_s), fields, base=config)
+
+
 def warm_start(driver_stem, pit_stem, config: joint.JointConfig):
     """(driver params {"actor"} or None, pit params or None) from exports; shapes are checked by widen_inputs."""
     driver_params = pit_params = None
@@ -46,7 +59,7 @@ def warm_start(driver_stem, pit_stem, config: joint.JointConfig):
                               f"config renders {config.driver.frame_size}")
         driver_params = {"actor": params}
     if pit_stem is not None:
-        network, params, _ = artifacts.load_pit(pit_stem)
+        network, params, _ = artifacts.load_pit(pit_stem, stints_ok=isinstance(config, joint_stints.StintJointConfig))
         if tuple(network.hidden) != tuple(config.pit_hidden):
             raise ConfigError(f"strategist export {pit_stem}: hidden {list(network.hidden)}, the joint config has "
                               f"{list(config.pit_hidden)}")
@@ -74,7 +87,11 @@ def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_s
     out.mkdir(parents=True, exist_ok=True)
     if driver_stem is not None:
         config = as_its_driver_had(config, export.load_metadata(driver_stem))
-    trainer = joint.JointTrainer(config)
+    pit_meta = export.load_metadata(pit_stem) if pit_stem is not None else {}
+    stint = artifacts.is_stint_pit(pit_meta)
+    if stint:
+        config = on_stint_race(config, pit_meta)
+    trainer = joint_stints.StintJointTrainer(config) if stint else joint.JointTrainer(config)
     env_params = trainer.env_params()
     profiles = trainer.profiles(env_params)
     driver_params, pit_params = warm_start(driver_stem, pit_stem, config)
@@ -101,11 +118,18 @@ def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_s
         raise RuntimeError("joint training produced non-finite parameters")
     artifacts.save_driver(out / "driver", driver["actor"], cfg, seed, trained="joint",
                           warm_start=warm, joint_config=export.config_to_dict(config))
-    pit_meta = artifacts.pit_metadata(config.pit_hidden, joint.PIT_OBS_DIM, config, trained="joint",
-                                      warm_start=warm, seed=seed)
-    export.save_params(out / "pit", pit, pit_meta, force=True)
+    if stint:  # the race it was trained on goes with it, as a stint strategist's export records it
+        race = {k: pit_meta[k] for k in ("stint_params", "env_race") if k in pit_meta}
+        saved = artifacts.pit_metadata(config.pit_hidden, config.stint.obs_dim, config,
+                                       n_actions=config.stint.num_actions, trained="joint", warm_start=warm,
+                                       seed=seed, **race)
+    else:
+        saved = artifacts.pit_metadata(config.pit_hidden, joint.PIT_OBS_DIM, config, trained="joint",
+                                       warm_start=warm, seed=seed)
+    export.save_params(out / "pit", pit, saved, force=True)
     report = {
         "layer": "joint", "preset": preset, "seed": seed, "warm_start": warm,
+        "race": "stints" if stint else "lap_table",
         "updates": result.updates,
         "decisions": result.updates * per_update,
         "compile_s": result.compile_s, "train_s": result.train_s, "wall_s": time.perf_counter() - start,

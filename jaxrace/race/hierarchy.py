@@ -21,8 +21,7 @@ from flax import struct
 
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import PitMLP, ResetLSTM, box_state_input, to_env_action
-from jaxrace.race import pit_wall
-from jaxrace.sim import expert
+from jaxrace.sim import expert, pit_wall
 from jaxrace.sim.env import RaceEnv
 from jaxrace.sim.observe import strategist_obs
 from jaxrace.sim.race import draw_safety_car, positions
@@ -134,7 +133,7 @@ def make_race(env: RaceEnv, drivers: tuple, *, laps: int, repeat: int, max_decis
 
     stint, stint_policy: a strategist of the stint race (sim.stints) decides every car's stops instead of
     `strategy`: the start set and load on the grid, and at each decision point stay out or box with a compound
-    and a fill, read through the pit wall (race.pit_wall). stint_policy(pit_params, obs (13,), state) -> action
+    and a fill, read through the pit wall (sim.pit_wall). stint_policy(pit_params, obs (13,), state) -> action
     (e.g. the stint MLP's argmax, the expectimax table, a plan); stint.race_laps must be `laps`.
     """
     num_cars = env.config.num_cars

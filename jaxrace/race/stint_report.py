@@ -1,6 +1,6 @@
 """The hierarchical race with a strategist of the stint race (compounds, fuel load, safety cars) in the full env.
 
-Every entry's stops are decided through the pit wall (race.pit_wall) by one of: the learned stint strategist,
+Every entry's stops are decided through the pit wall (sim.pit_wall) by one of: the learned stint strategist,
 the expectimax policy of the race it was trained on, that race's best fixed rule, its best open-loop plan (a
 race engineer's spreadsheet), and the plan that also boxes under a safety car inside a window; the scripted
 expert races the expectimax policy beside them. All of them meet the same tracks and the same safety-car draw

@@ -1,4 +1,4 @@
-"""A stint strategist on track (race.pit_wall through race.hierarchy): the grid's set and load, a stop's
+"""A stint strategist on track (sim.pit_wall through race.hierarchy): the grid's set and load, a stop's
 compound and fill, the pit wall's half-laps and the safety car, on the scripted expert (no frames: cheap)."""
 
 import dataclasses
@@ -8,10 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrace.race import evaluate, hierarchy, pit_wall
+from jaxrace.race import evaluate, hierarchy
 from jaxrace.race.hierarchy import PitStrategy
+from jaxrace.sim import pit_wall, stints
 from jaxrace.sim import stint_references as R
-from jaxrace.sim import stints
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.resources import COMPOUNDS
 from jaxrace.sim.track import TrackConfig
