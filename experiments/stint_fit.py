@@ -52,19 +52,18 @@ def main(argv=None) -> int:
         report["wall_s"] = earlier["wall_s"]  # the measurement's
     stint_fit.write_fit(args.out, report, tables)
     wall = report["wall_s"]
-    fit = stint_fit.StintFit(stints.params_from_dict(report["params"]), report["tank_laps"], report["fuel_per_lap"],
-                             report["rms_s"], report["worst_s"])
-
-    p = fit.params
+    p = stints.params_from_dict(report["params"])
     print(f"stint_fit: {report['driver']}, {args.tracks} tracks (seed {args.seed}), wall {wall:.0f} s")
     for i, c in enumerate(COMPOUNDS):
         done = np.mean(tables[c]["completed_fraction"])
         print(f"  {c:<6} pace +{float(p.pace_s[i]):.2f} s, deg {float(p.deg_s[i]):.2f} s per unit wear, cliff below "
-              f"{float(p.cliff[i]):.2f}, wear {float(p.wear_per_lap[i]):.3f} a lap | fit RMS {fit.rms_s[c]:.3f} s, "
-              f"worst {fit.worst_s[c]:.3f} s | {100 * done:.0f} % of grid laps completed")
+              f"{float(p.cliff[i]):.2f}, wear {float(p.wear_per_lap[i]):.3f} a lap | fit RMS "
+              f"{report['rms_s'][c]:.3f} s, worst {report['worst_s'][c]:.3f} s | {100 * done:.0f} % of grid laps "
+              "completed")
     print(f"  base lap {float(p.base_lap_s):.2f} s, cliff +{float(p.cliff_s):.2f} s at 0, fuel "
           f"{float(p.fuel_mass_s):.2f} s a lap per tank, wear x (1 + {float(p.wear_fuel):.2f} x tanks)")
-    print(f"  fuel {fit.fuel_per_lap:.3f} a lap -> tank_laps {fit.tank_laps}; stop lane {float(p.lane_loss_s):.1f} s "
+    print(f"  fuel {report['fuel_per_lap']:.3f} a lap -> tank_laps {report['tank_laps']}; stop lane "
+          f"{float(p.lane_loss_s):.1f} s "
           f"+ {float(p.refuel_s):.0f} s a tank + {float(p.tyre_change_s):.0f} s; SC lap {float(p.sc_lap_s):.1f} s")
     stints.validate(p)
     print(f"wrote {args.out / 'fit.json'}")

@@ -141,6 +141,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--bc-floor", type=float, default=None,
                      help="weight the PPO phase's behaviour-cloning term decays to (default: the preset's, 0.5; "
                      "0 = pure RL by the end)")
+    drv.add_argument("--imitation-lr-end", type=float, default=None,
+                     help="the imitation learning rate at the last imitation update, reached linearly from the "
+                     "preset's 3e-4 (default: the preset's; constant)")
     drv.add_argument("--steer-grip", type=float, default=None,
                      help="speed-sensitive steering: full lock asks this multiple of the road grip (default: the "
                      "preset's, 0 = a fixed ratio; racing: 1.5)")

@@ -41,6 +41,7 @@ from jaxrace.sim.track import TrackConfig
 from jaxrace.sim.wrappers import ActionRepeat, AutoReset, RandomLevels, RandomStart, SafetyCarLaps
 
 TEACHER_LINES = ("centre", "min_curvature", "min_time")
+IMITATION_EPOCHS = 2  # passes over each imitation rollout
 LINE_BATCH = 8  # pool tracks whose racing lines are solved together
 
 
@@ -55,6 +56,10 @@ class DriverConfig:
     updates_per_chunk: int = 10
     imitation_updates: int = 1500  # warm-start updates (0 = none)
     imitation_lr: float = 3e-4
+    # the imitation rate at the last imitation update, reached linearly (None: constant). At a constant rate the
+    # DAgger policy swings between checkpoints (validation completion 63-100 % 50 updates apart in the racing
+    # run), so where imitation stops decides the driver; a decayed rate settles it.
+    imitation_lr_end: float | None = None
     dagger_fraction: float = 0.2  # beta (P[execute the expert's action]) falls 1 -> 0 over this share of imitation
     teacher_pace: float = 0.95  # the expert labels at this share of its target speed: a margin for the student
     # the line the expert teaches: "centre" (pure pursuit on the centreline), or a racing line of
@@ -135,6 +140,9 @@ class DriverConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ConfigError(f"DriverConfig.{name} must be an integer >= 0, got {v!r}")
+        if self.imitation_lr_end is not None and not 0.0 <= self.imitation_lr_end <= self.imitation_lr:
+            raise ConfigError(f"DriverConfig.imitation_lr_end must be in [0, imitation_lr = {self.imitation_lr}] "
+                              f"(or None: a constant rate), got {self.imitation_lr_end}")
         if not self.view_metres > 0.0:
             raise ConfigError(f"DriverConfig.view_metres must be > 0, got {self.view_metres}")
         if not 0.5 <= self.car_row <= 0.95:
@@ -447,7 +455,7 @@ class DriverTrainer:
     def make_chunk(self, imitation: bool = False):
         """Jitted `updates_per_chunk` updates: (runner, env_params, profiles) -> (runner, metrics)."""
         cfg = self.config
-        ppo_cfg = cfg.ppo if not imitation else dataclasses.replace(cfg.ppo, num_epochs=2)
+        ppo_cfg = cfg.ppo if not imitation else dataclasses.replace(cfg.ppo, num_epochs=IMITATION_EPOCHS)
 
         def one_update(runner: Runner, env_params, profiles, beta):
             before = runner
@@ -492,8 +500,12 @@ class DriverTrainer:
             def part(lr):
                 return optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
 
+            actor_lr = cfg.imitation_lr
+            if cfg.imitation_lr_end is not None:  # per gradient step: epochs x minibatches of each update
+                steps = cfg.imitation_updates * IMITATION_EPOCHS * cfg.ppo.num_minibatches
+                actor_lr = optax.linear_schedule(cfg.imitation_lr, cfg.imitation_lr_end, max(steps, 1))
             tx = optax.multi_transform(
-                {"actor": part(cfg.imitation_lr), "critic": part(1e-3)}, {"actor": "actor", "critic": "critic"}
+                {"actor": part(actor_lr), "critic": part(1e-3)}, {"actor": "actor", "critic": "critic"}
             )
         else:
             tx = ppo.make_optimizer(cfg.ppo, cfg.num_updates)

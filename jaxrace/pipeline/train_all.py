@@ -111,9 +111,7 @@ def stint_phase(out: Path, driver_config, *, seed: int = 0, callbacks_for=_no_ca
     race_dir.mkdir(parents=True, exist_ok=True)
     report, _ = hierarchical.race_report(folder / "driver", folder / "pit", STINT_RACE_SEEDS, None, out=race_dir,
                                          figures=figures)
-    race = {"dir": str(race_dir), "ranking": list(report.ranking),
-            "t_total_s": {e.name: e.t_total_mean_s for e in report.entries},
-            "finished": {e.name: e.finished for e in report.entries}, "text": (race_dir / "race.md").read_text()}
+    race = {**race_summary(report, race_dir), "finished": {e.name: e.finished for e in report.entries}}
     return {"driver": driver, "fit": {k: v for k, v in fit.items() if k != "params"}, "pit": pit, "race": race}
 
 
@@ -125,8 +123,13 @@ def race_phase(out: Path, *, driver: Path, pit: Path, versus: tuple | None = Non
     race_dir.mkdir(parents=True, exist_ok=True)
     report, text = hierarchical.race_report(driver, pit, [seed], 10, out=race_dir, gif=race_dir / "pit_lap.gif",
                                             figures=figures, table=table, versus=versus)
+    return {**race_summary(report, race_dir), "targets": None if report.targets is None else report.targets.to_dict()}
+
+
+def race_summary(report, race_dir: Path) -> dict:
+    """What train.json keeps of a race report written to race_dir: the ranking, each entry's mean T_total and
+    the report's text."""
     return {"dir": str(race_dir), "ranking": list(report.ranking),
-            "targets": None if report.targets is None else report.targets.to_dict(),
             "t_total_s": {e.name: e.t_total_mean_s for e in report.entries},
             "text": (race_dir / "race.md").read_text()}
 

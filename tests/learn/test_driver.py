@@ -178,7 +178,28 @@ def test_teacher_on_a_racing_line_labels_a_pool():
                                           ("random_start_min_speed", -0.1), ("random_start_min_speed", 1.2),
                                           ("view_metres", 0.0), ("steer_grip", -1.0),
                                           ("crash_cost", -1.0), ("bc_floor", -0.5), ("car_row", 0.99),
-                                          ("car_row", 0.3)])
+                                          ("car_row", 0.3), ("imitation_lr_end", -1e-5),
+                                          ("imitation_lr_end", 1e-3)])
 def test_driver_config_names_the_bad_field(field, value):
     with pytest.raises(ConfigError, match=f"DriverConfig.{field}"):
         train.DriverConfig(**{field: value})
+
+
+def test_imitation_rate_decays_to_its_end_value():
+    """imitation_lr_end = 0: the actor's imitation steps shrink linearly to nothing, so an imitation update
+    past the schedule leaves the actor where it was while the critic (its own rate) still moves."""
+    config = dataclasses.replace(TINY, imitation_updates=2, updates_per_chunk=2, imitation_lr_end=0.0)
+    trainer = train.make_trainer(config)
+    env_params = trainer.env_params()
+    profiles = trainer.profiles(env_params)
+    runner = trainer.with_optimizer(trainer.init(jax.random.PRNGKey(0), env_params), imitation=True)
+    chunk = trainer.make_chunk(imitation=True)
+    start = runner.train_state.params
+    runner, _ = chunk(runner, env_params, profiles, 0)  # the schedule's two updates
+    done = runner.train_state.params
+    runner, _ = chunk(runner, env_params, profiles, 1)  # past its end: rate 0 for the actor
+    moved = lambda a, b: any(not np.allclose(x, y) for x, y in zip(jax.tree_util.tree_leaves(a),  # noqa: E731
+                                                                     jax.tree_util.tree_leaves(b)))
+    assert moved(start["actor"], done["actor"])
+    assert not moved(done["actor"], runner.train_state.params["actor"])
+    assert moved(done["critic"], runner.train_state.params["critic"])
