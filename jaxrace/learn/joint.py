@@ -151,16 +151,19 @@ class JointTrainer(DriverTrainer):
             actor = {**actor, "params": {**inner, "log_std": log_std}}
             params = {"actor": actor, "critic": driver_params.get("critic", params["critic"])}
         runner = self.with_optimizer(runner.replace(train_state=runner.train_state.replace(params=params)), False)
-        fresh = self.pit_net.init(k_pit, jnp.zeros((PIT_OBS_DIM,), jnp.float32))
+        return runner.replace(side=self._new_side(k_pit, runner, pit_params))
+
+    def _new_side(self, key, runner: Runner, pit_params) -> Strategist:
+        """The strategist's state at the start (pit_params: a warm start, widened; None: fresh)."""
+        fresh = self.pit_net.init(key, jnp.zeros((PIT_OBS_DIM,), jnp.float32))
         pit = fresh if pit_params is None else widen_inputs(pit_params, fresh)
         tx = ppo.make_optimizer(self.joint.pit_ppo)
         res, race = runner.env_state.res, runner.env_state.race
-        side = Strategist(
+        return Strategist(
             train_state=TrainState.create(apply_fn=None, params=pit, tx=tx),
             due=jnp.zeros((self.config.num_envs,), bool),
             reference=(res.fuel[:, 0], res.tire[:, 0], race.progress[:, 0]),
         )
-        return runner.replace(side=side)
 
     # ----------------------------------------------------------------------------------------- strategist
     def _pit_obs(self, env_state, reference):

@@ -21,7 +21,6 @@ compounds (when the rule is on) dq_penalty_s.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import jax
@@ -63,13 +62,12 @@ class StintJointConfig(JointConfig):
 
 def stint_joint_config(stint: StintConfig, base_lap_s: float, race_fields: dict,
                        base: JointConfig | None = None) -> StintJointConfig:
-    """`base` (the joint preset) on the stint race: 25-lap episodes with an allowance of three base laps a lap
-    (a lap at the delta, a worn set and a stop fit in it), a retirement priced as the stint race prices it, and
+    """`base` (the joint preset) on the stint race: 25-lap episodes with the race's allowance on track
+    (pit_wall.max_decisions), a retirement priced as the stint race prices it, and
     the strategist's calls undiscounted (its returns are a race's seconds, as on the lap-level env), its steps
     small (STRATEGIST_LR)."""
     base = base or JointConfig()
-    dt = 0.02
-    decisions = int(math.ceil(stint.race_laps * 3.0 * base_lap_s / (dt * base.driver.action_repeat)))
+    decisions = pit_wall.max_decisions(stint.race_laps, base_lap_s, base.driver.action_repeat)
     driver = dataclasses.replace(base.driver, num_laps=stint.race_laps, max_decisions=decisions,
                                  random_compounds=False, safety_car_share=0.0)
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(JointConfig)}
@@ -99,17 +97,15 @@ class StintJointTrainer(JointTrainer):
         race = self.base_params.race.replace(**dict(config.race_fields))
         self.base_params = validate_params(self.base_params.replace(race=race))
 
-    def init(self, key, env_params=None, driver_params=None, pit_params=None) -> Runner:
-        runner = super().init(key, env_params, driver_params, None)
-        fresh = self.pit_net.init(jax.random.fold_in(key, 1), jnp.zeros((self.stint.obs_dim,), jnp.float32))
+    def _new_side(self, key, runner: Runner, pit_params) -> StintSide:
+        fresh = self.pit_net.init(key, jnp.zeros((self.stint.obs_dim,), jnp.float32))
         pit = fresh if pit_params is None else widen_inputs(pit_params, fresh)
         n = self.config.num_envs
-        side = StintSide(
+        return StintSide(
             train_state=TrainState.create(apply_fn=None, params=pit, tx=ppo.make_optimizer(self.joint.pit_ppo)),
             due=jnp.zeros((n,), bool), fresh=jnp.ones((n,), bool),
             wall=jax.vmap(lambda res: pit_wall.start(res, self.stint))(runner.env_state.res),
             service=jnp.tile(jnp.asarray([[-1.0, 1.0]], jnp.float32), (n, 1)))
-        return runner.replace(side=side)
 
     def shard(self, runner: Runner, devices) -> Runner:
         runner = super(JointTrainer, self).shard(runner, devices)

@@ -19,8 +19,8 @@ from flax import struct
 
 from jaxrace.race import hierarchy
 from jaxrace.race import report as race_eval
+from jaxrace.sim import pit_wall, stints
 from jaxrace.sim import stint_references as R
-from jaxrace.sim import stints
 
 LEARNED, TABLE, RULE, PLAN = 0, 1, 2, 3
 REFERENCE_RACES = 256  # sampled model races the baselines are chosen on (their SC draws, not the tracks')
@@ -175,9 +175,7 @@ def stint_report(pair, pit_stem, seeds, laps: int | None, *, mode: str = "physic
         stints.validate(params)
     race_fields = env_race(params, stint, fit_race)
     pairs = lineup(stint, params)
-    # an allowance of three base laps a lap (a lap at the delta, a slow set past its cliff and a stop fit in it)
-    dt, repeat = 0.02, pair.race["driver_env"]["action_repeat"]
-    max_decisions = int(np.ceil(laps * 3.0 * float(params.base_lap_s) / (dt * repeat)))
+    max_decisions = pit_wall.max_decisions(laps, params.base_lap_s, pair.race["driver_env"]["action_repeat"])
     race = {k: pair.race[k] for k in ("actor", "actor_params", "driver_env", "pit_net", "pit_params")}
     logs = race_entries(pairs, seeds, track_cfg=saved_track_config(pair.meta), mode=mode, laps=laps, **race,
                         stint=stint, params=params, race_fields=race_fields, max_decisions=max_decisions)
@@ -199,9 +197,9 @@ def gif_race(pair, mode: str = "physical", sc_rate: float | None = None) -> dict
     if sc_rate is not None:
         params = params.replace(sc_rate=jnp.asarray(sc_rate, jnp.float32))
     (_, learned), *_ = lineup(stint, params)
-    dt, repeat = 0.02, pair.race["driver_env"]["action_repeat"]
     race = {k: pair.race[k] for k in ("actor", "actor_params", "driver_env", "pit_net")}
     return {**race, "pit_params": (learned, pair.race["pit_params"]), "track_cfg": saved_track_config(pair.meta),
             "mode": mode, "stint": stint, "stint_policy": make_policy(pair.race["pit_net"], stint, params),
             "race_fields": env_race(params, stint, pair.pit_meta.get("env_race")),
-            "max_decisions": int(np.ceil(stint.race_laps * 3.0 * float(params.base_lap_s) / (dt * repeat)))}
+            "max_decisions": pit_wall.max_decisions(stint.race_laps, params.base_lap_s,
+                                                    pair.race["driver_env"]["action_repeat"])}

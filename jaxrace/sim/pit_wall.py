@@ -16,6 +16,8 @@ An action is turned into the env's service columns: box, the compound to fit and
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -47,6 +49,15 @@ MIN_LAP_FUEL = 0.01  # a lap that burnt less (a car stopped, a measurement cut s
 # Laps burn a few per cent apart (track 1000's green laps: 0.101-0.117 of a tank around 0.109), and a stint is
 # counted in mean laps: the margin keeps a fill "for k laps" from running dry on the last of them.
 FUEL_MARGIN = 0.03
+
+
+# Base laps a lap may take in the full env: a lap at the delta, a slow set past its cliff and a stop fit in it.
+LAP_ALLOWANCE = 3.0
+
+
+def max_decisions(race_laps: int, base_lap_s: float, repeat: int, dt: float = 0.02) -> int:
+    """Decisions (of `repeat` physics steps of dt) a stint race of race_laps may take on track."""
+    return int(math.ceil(race_laps * LAP_ALLOWANCE * float(base_lap_s) / (dt * repeat)))
 
 
 def start(res, stint: StintConfig) -> Wall:
