@@ -144,6 +144,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--imitation-lr-end", type=float, default=None,
                      help="the imitation learning rate at the last imitation update, reached linearly from the "
                      "preset's 3e-4 (default: the preset's; constant)")
+    drv.add_argument("--pedal-expectile", type=float, default=None,
+                     help="imitate the pedals at this expectile of the teacher's labels, in (0, 1): above 0.5 the "
+                     "student errs towards braking where it cannot tell (default: the preset's)")
     drv.add_argument("--steer-grip", type=float, default=None,
                      help="speed-sensitive steering: full lock asks this multiple of the road grip (default: the "
                      "preset's, 0 = a fixed ratio; racing: 1.5)")
@@ -164,6 +167,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--validation-seeds", default="2000-2009",
                      help="track seeds that pick driver.npz between the warm start and the PPO result "
                           "('' = no selection: driver.npz is the PPO result)")
+    drv.add_argument("--census-seeds", default="2000-2199",
+                     help="track seeds of the selection's crash census, 3-lap races beside the validation races "
+                          "('' = none: the validation races alone pick)")
     drv.add_argument("--curve-every", type=int, default=0,
                      help="race the greedy driver on the validation tracks every N updates: validation.jsonl, "
                      "validation_curve.png, train.json's validation_curve (default 0: never; ~10 s each)")

@@ -95,6 +95,7 @@ def _run_layer(args) -> dict:
         args.preset = args.preset or "default"
         args.eval_seeds = _seed_list(args.eval_seeds)
         args.validation_seeds = _seed_list(args.validation_seeds)
+        args.census_seeds = _seed_list(args.census_seeds)
         return _train_driver(args) if args.layer == "driver" else _train_all(args)
     return _train_pit(args)
 
@@ -108,6 +109,7 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
                 "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
                 "random_start": "random_start", "random_start_min_speed": "random_start_speed",
                 "crash_cost": "crash_cost", "bc_floor": "bc_floor", "imitation_lr_end": "imitation_lr_end",
+                "pedal_expectile": "pedal_expectile",
                 "safety_car_share": "safety_car_share", "random_compounds": "random_compounds"}
 
 
@@ -148,6 +150,7 @@ def _driver_options(args) -> dict:
     if args.curve_every and not args.validation_seeds:
         raise UsageError("--curve-every races the driver on the validation tracks: give --validation-seeds")
     return {"devices": args.devices, "eval_seeds": args.eval_seeds, "validation_seeds": args.validation_seeds,
+            "census_seeds": args.census_seeds,
             "init_from": init_from, "resume": resume, "curve_every": args.curve_every}
 
 
@@ -170,7 +173,8 @@ def _train_driver(args) -> dict:
 def _print_driver(report: dict) -> None:
     selection = report.get("selection")
     if selection:
-        print(f"validation tracks {selection['validation_seeds']} (10 laps, one stop): {selection['scores']}; "
+        census = f", crash census on tracks {selection['census_seeds']} (3 laps)" if selection["census_seeds"] else ""
+        print(f"validation tracks {selection['validation_seeds']} (10 laps, one stop){census}: {selection['scores']}; "
               f"driver.npz = {selection['chosen']}", file=sys.stderr)
     if report.get("race"):
         from jaxrace.cli.race import print_summary

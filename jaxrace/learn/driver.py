@@ -67,6 +67,12 @@ class DriverConfig:
     teacher_line: str = "centre"
     teacher_line_margin: float = 1.5  # m between a racing line and the road edge (a car's half width at least)
     teacher_pedal_band: float = 5.0  # m/s; smoother pedal labels than the expert's default 2.0
+    # The pedals are imitated at this expectile of the teacher's label (0.5: plain squared error). Above 0.5,
+    # braking less or accelerating more than the label costs pedal_expectile / (1 - pedal_expectile) times what
+    # the opposite error does, so where the frame leaves the speed error uncertain the student brakes at the
+    # cautious end of what the teacher would do there. Crashes were entries a few m/s too fast with the
+    # student braking at half the label (experiments/results/cautious_pedals/).
+    pedal_expectile: float = 0.5
     # the share of the car's braking the teacher's speed profile plans with: < 1 brakes earlier and gentler, so
     # a student that starts braking a little late can still make the corner
     teacher_brake_scale: float = 1.0
@@ -156,6 +162,9 @@ class DriverConfig:
                 raise ConfigError(f"DriverConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.teacher_sight is not None and not self.teacher_sight > 0.0:
             raise ConfigError(f"DriverConfig.teacher_sight must be > 0 m (or None: no cap), got {self.teacher_sight}")
+        if not 0.0 < self.pedal_expectile < 1.0:
+            raise ConfigError(f"DriverConfig.pedal_expectile must be in (0, 1) (0.5: plain squared error), got "
+                              f"{self.pedal_expectile}")
         if not 0.0 < self.teacher_pace <= 1.0:
             raise ConfigError(f"DriverConfig.teacher_pace must be in (0, 1], got {self.teacher_pace}")
         if not 0.0 < self.teacher_brake_scale <= 1.0:
@@ -436,20 +445,19 @@ class DriverTrainer:
         # Critic warm-up: the first updates after imitation fit the value only, so the first policy steps
         # follow real advantages instead of an untrained critic's noise.
         critic_only = self.config.ppo.vf_coef * metrics["value_loss"]
-        bc = jnp.mean(jnp.square(jnp.tanh(mean) - traj.target))
-        loss = loss + mb["bc_weight"][0, 0] * bc
-        metrics = {**metrics, "imitation_error": bc}
+        squared, weighted = imitation_errors(jnp.tanh(mean), traj.target, self.config.pedal_expectile)
+        loss = loss + mb["bc_weight"][0, 0] * weighted.mean()
+        metrics = {**metrics, "imitation_error": squared.mean()}
         return jnp.where(mb["actor_on"][0, 0], loss, critic_only), metrics
 
     def _imitation_loss(self, params, mb):
         traj = mb["traj"]
         mean, _, value = self._policy(params, mb)
-        per_dim = jnp.mean(jnp.square(jnp.tanh(mean) - traj.target), axis=(0, 1))
-        action_error = per_dim.mean()
+        per_dim, weighted = imitation_errors(jnp.tanh(mean), traj.target, self.config.pedal_expectile)
         value_loss = 0.5 * jnp.mean(jnp.square(value - mb["returns"]))
-        metrics = {"imitation_error": action_error, "steer_error": per_dim[0], "pedal_error": per_dim[1:].mean(),
+        metrics = {"imitation_error": per_dim.mean(), "steer_error": per_dim[0], "pedal_error": per_dim[1:].mean(),
                    "value_loss": value_loss}
-        return action_error + value_loss, metrics
+        return weighted.mean() + value_loss, metrics
 
     # ----------------------------------------------------------------------------------------- chunks
     def make_chunk(self, imitation: bool = False):
@@ -516,6 +524,21 @@ class DriverTrainer:
                 params = {**params, "actor": {**params["actor"], "params": actor}}
         state = TrainState.create(apply_fn=None, params=params, tx=tx)
         return runner.replace(train_state=state)
+
+
+def imitation_errors(action, target, pedal_expectile: float = 0.5):
+    """(squared error, the loss's weighted error), each per action dimension (3,): steer, throttle, brake, all in
+    [-1, 1]. The loss weighs a pedal error on the unsafe side (more throttle or less brake than the label) by
+    2 pedal_expectile and one on the safe side by 2 (1 - pedal_expectile): an expectile regression, whose
+    minimiser over what the student cannot tell apart is that expectile of the labels (the mean at 0.5, where
+    the weighted error is the squared one)."""
+    error = action - target
+    unsafe = jnp.stack([jnp.zeros_like(error[..., 0], bool), error[..., 1] > 0, error[..., 2] < 0], axis=-1)
+    weight = jnp.where(unsafe, 2.0 * pedal_expectile, 2.0 * (1.0 - pedal_expectile))
+    weight = weight.at[..., 0].set(1.0)  # steering has no safe side
+    squared = jnp.square(error)
+    axes = tuple(range(error.ndim - 1))
+    return squared.mean(axis=axes), (weight * squared).mean(axis=axes)
 
 
 def _approaching_pit(env_state, env_params):

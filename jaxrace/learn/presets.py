@@ -14,6 +14,7 @@ from jaxrace.sim.strategy import StrategyConfig
 DRIVER_PRESETS = ("default", "racing", "small", "tiny")
 JOINT_PRESETS = ("default", "tiny")
 VALIDATION_SEEDS = range(2000, 2010)  # model selection only: never the held-out seeds a report races
+CENSUS_SEEDS = range(2000, 2200)  # the selection's crash census (3-lap races), beside the validation races
 PIT_PRESETS = ("fast", "paper")
 
 

@@ -24,7 +24,7 @@ from jaxrace.io.files import atomic_write_text
 from jaxrace.learn import artifacts, loop
 from jaxrace.learn import driver as driver_lib
 from jaxrace.learn.distributed import env_devices, gather
-from jaxrace.learn.presets import VALIDATION_SEEDS
+from jaxrace.learn.presets import CENSUS_SEEDS, VALIDATION_SEEDS
 from jaxrace.race import evaluate
 from jaxrace.race import report as race_eval
 
@@ -103,9 +103,9 @@ class _ValidationCurve:
 
 
 def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, devices: int = 1,
-                 eval_seeds=HELD_OUT_SEEDS, validation_seeds=VALIDATION_SEEDS, init_from: Path | None = None,
-                 resume: bool = False, callbacks=(), should_stop=lambda: False, figures=None,
-                 curve_every: int = 0) -> dict:
+                 eval_seeds=HELD_OUT_SEEDS, validation_seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS,
+                 init_from: Path | None = None, resume: bool = False, callbacks=(), should_stop=lambda: False,
+                 figures=None, curve_every: int = 0) -> dict:
     """Train a driver into `out` (see the module docstring) and return the run's report (train.json).
     init_from: a driver export of the same architecture to start the actor from (fine-tuning; the critic
     starts fresh). resume: continue from OUT/resume.npz (same config and seed). curve_every: race the driver
@@ -153,7 +153,7 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
         figures.training_curve(out / "curve.png", history)
         if curve is not None and curve.rows:
             figures.validation_curve(out / "validation_curve.png", curve.rows)
-    selection = select_driver(out, final_stem, validation_seeds)
+    selection = select_driver(out, final_stem, validation_seeds, census_seeds)
     npz, meta = export.paths_for(out / "driver")
     decisions_per_update = config.num_envs * config.num_steps
     report = {
@@ -188,26 +188,46 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     return report
 
 
-def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS) -> dict | None:
+def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS) -> dict | None:
     """driver.npz = the better of the warm start and the PPO result on validation tracks, judged the way it
-    is used: 10-lap races with the one stop the expert's lap table plans. More races finished first, then
-    the lower mean T_total over the tracks both finished. PPO trades safety for speed; a 3-lap race hid
-    what that costs over a race distance. No seeds: no selection, driver.npz is the final candidate."""
+    is used: 10-lap races with the one stop the expert's lap table plans, and a crash census (3-lap races on
+    `census_seeds`, evaluate.crash_census). Fewer failures first (census crashes + validation races not
+    finished), then the faster: the mean flying lap of the census tracks both finished (without a census, the
+    mean T_total of the validation races both finished). Ten races differ by one crash or none at a crash rate
+    of a few in a hundred races; PPO trades safety for speed, which only a few hundred races show
+    (experiments/results/cautious_pedals/). No seeds: no selection, driver.npz is the final candidate."""
     if final_stem.name == "driver":
         return None
     if not len(seeds):  # no selection asked for: the final candidate (PPO's) is the driver
         _copy_as_driver(final_stem, out)
         return None
-    races = {name: race_eval.race_plan(out / name, list(seeds)) for name in ("driver_imitation", "driver_ppo")}
+    names = ("driver_imitation", "driver_ppo")
+    races = {name: race_eval.race_plan(out / name, list(seeds)) for name in names}
+    census = {name: evaluate.crash_census(out / name, list(census_seeds)) for name in names} if len(census_seeds) \
+        else {}
     both = [i for i in range(len(seeds)) if all(r["t_total_s"][i] is not None for r in races.values())]
+    clean = [i for i in range(len(census_seeds)) if all(c["flying_lap_s"][i] is not None for c in census.values())]
     scores = {}
     for name, race in races.items():
         common = [race["t_total_s"][i] for i in both]
         scores[name] = {"finished": race["finished"], "races": len(seeds),
                         "mean_t_total_s_common": sum(common) / len(common) if common else None}
-    best = max(scores, key=lambda n: (scores[n]["finished"], -(scores[n]["mean_t_total_s_common"] or 1e9)))
+        if census:
+            laps = [census[name]["flying_lap_s"][i] for i in clean]
+            scores[name] |= {"census_races": len(census_seeds), "census_crashed": census[name]["crashed"],
+                             "census_crashed_seeds": census[name]["crashed_seeds"],
+                             "census_flying_lap_s_common": sum(laps) / len(laps) if laps else None}
+
+    def rank(name):
+        score = scores[name]
+        failures = score["races"] - score["finished"] + score.get("census_crashed", 0)
+        pace = score["census_flying_lap_s_common"] if census else score["mean_t_total_s_common"]
+        return failures, 1e9 if pace is None else pace
+
+    best = min(names, key=rank)
     _copy_as_driver(out / best, out)
     return {"validation_seeds": list(seeds), "laps": race_eval.VALIDATION_LAPS, "plan": races["driver_ppo"]["plan"],
+            "census_seeds": [census_seeds[0], census_seeds[-1]] if len(census_seeds) else [],
             "scores": scores, "chosen": best}
 
 

@@ -234,6 +234,40 @@ def make_lap_check(meta: dict, seeds, laps: int = 3, lap_allowance_s: float = 90
     return check
 
 
+def crash_census(stem, seeds, laps: int = 3, batch: int = 50) -> dict:
+    """A driver export raced alone on many tracks (`held_out_track` of each seed), as a race starts (the grid,
+    full, fresh mediums), greedy, `laps` laps; no expert and no limit lines, so a few hundred tracks take about
+    a minute. Crashes are rare events (a few in a hundred races): twenty races cannot tell two drivers apart.
+    Returns {races, crashed, crashed_seeds, laps_completed_pct, flying_lap_s (each track's mean flying lap,
+    None where the race did not finish)}."""
+    import numpy as np
+
+    actor, params, meta = load_driver(Path(stem))
+    track_cfg = saved_track_config(meta)
+    env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, **saved_camera(meta)))
+    env_params = env.default_params()
+    repeat = meta["env"]["action_repeat"]
+    decisions = int(laps * 96.0 / (env_params.race.dt * repeat))  # 96 s a lap: no clean lap is cut off
+
+    def one(actor_params, seed):
+        track = held_out_track(seed, track_cfg)
+        act, carry = driver_policy(actor, actor_params)
+        state, lap_times, _ = drive(env, act, carry, env_params, track, laps=laps, repeat=repeat,
+                                    decisions=decisions)
+        return state.race.crashed[0], state.race.laps_done[0], lap_times
+
+    race = jax.jit(jax.vmap(one, in_axes=(None, 0)))
+    seeds = list(seeds)
+    parts = [jax.device_get(race(params, jnp.asarray(seeds[i:i + batch]))) for i in range(0, len(seeds), batch)]
+    crashed, laps_done, lap_times = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    finished = np.all(lap_times > 0, axis=1)
+    flying = lap_times[:, 1:] if laps > 1 else lap_times
+    return {"races": len(seeds), "crashed": int(crashed.sum()),
+            "crashed_seeds": [s for s, c in zip(seeds, crashed) if c],
+            "laps_completed_pct": 100.0 * float(laps_done.sum()) / (laps * len(seeds)),
+            "flying_lap_s": [float(f.mean()) if ok else None for f, ok in zip(flying, finished)]}
+
+
 def _flying_means(lap_times):
     """(the mean over every lap that counts, each track's mean or None): see _flying."""
     flying, mean = _flying(lap_times)

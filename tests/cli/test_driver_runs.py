@@ -3,6 +3,7 @@ over two processes.
 Each compares with the tiny run of conftest's `tiny_run` fixture."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,8 +157,8 @@ def test_validation_curve_reads_the_run_without_changing_it(tiny_run, tmp_path, 
     """--curve-every races the greedy driver on the validation tracks during training: its rows come at the
     multiples of N, in each phase, and the run's exports are byte-identical to a run without it."""
     out = tmp_path / "curve"
-    args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "2000", "--json",
-            "--out", str(out)]
+    args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "2000",
+            "--census-seeds", "2000-2001", "--json", "--out", str(out)]
     assert cli.main(args + ["--curve-every", "4"]) == 0
     for name in ("driver_ppo.npz", "driver_imitation.npz"):
         assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
@@ -165,10 +166,39 @@ def test_validation_curve_reads_the_run_without_changing_it(tiny_run, tmp_path, 
     assert [(r["update"], r["phase"]) for r in rows] == [(4, "imitation"), (8, "ppo")]
     for r in rows:
         assert 0.0 <= r["completion_rate"] <= 1.0 and r["crashes"] >= 0
-    assert json.loads((out / "train.json").read_text())["validation_curve"] == rows
+    report = json.loads((out / "train.json").read_text())
+    assert report["validation_curve"] == rows
+    assert report["selection"]["census_seeds"] == [2000, 2001]
+    for score in report["selection"]["scores"].values():
+        assert score["census_races"] == 2 and 0 <= score["census_crashed"] <= 2
     assert (out / "validation_curve.png").stat().st_size > 0
     capsys.readouterr()
     assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--curve-every", "-1"]) == 2
     assert "--curve-every" in capsys.readouterr().err
     assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--curve-every", "4", "--validation-seeds", ""]) == 2
     assert "--validation-seeds" in capsys.readouterr().err
+
+
+def test_selection_puts_census_crashes_before_pace(tmp_path, monkeypatch):
+    """select_driver: the candidate with fewer failures (census crashes + validation races not finished) is
+    chosen even when the other is faster; with equal failures the faster census pace wins."""
+    from jaxrace.pipeline import driver as pipeline
+
+    for name in ("driver_imitation", "driver_ppo"):
+        for suffix in (".npz", ".json"):
+            (tmp_path / name).with_suffix(suffix).write_text(name)
+
+    def outcome(ppo_crashes, ppo_lap):
+        races = {"driver_imitation": {"finished": 2, "t_total_s": [300.0, 310.0], "plan": [0]},
+                 "driver_ppo": {"finished": 2, "t_total_s": [290.0, 300.0], "plan": [0]}}
+        census = {"driver_imitation": {"crashed": 1, "crashed_seeds": [7], "flying_lap_s": [30.0, None, 31.0]},
+                  "driver_ppo": {"crashed": ppo_crashes, "crashed_seeds": [], "flying_lap_s": [ppo_lap, 29.0, ppo_lap]}}
+        monkeypatch.setattr(pipeline.race_eval, "race_plan", lambda stem, seeds: races[Path(stem).name])
+        monkeypatch.setattr(pipeline.evaluate, "crash_census", lambda stem, seeds: census[Path(stem).name])
+        return pipeline.select_driver(tmp_path, tmp_path / "driver_ppo", [1, 2], [5, 6, 7])
+
+    chosen = outcome(ppo_crashes=2, ppo_lap=29.0)  # faster, one crash more
+    assert chosen["chosen"] == "driver_imitation" and (tmp_path / "driver.npz").read_text() == "driver_imitation"
+    assert chosen["scores"]["driver_ppo"]["census_flying_lap_s_common"] == 29.0  # tracks 5 and 7, both finished
+    assert outcome(ppo_crashes=1, ppo_lap=29.0)["chosen"] == "driver_ppo"
+    assert outcome(ppo_crashes=1, ppo_lap=32.0)["chosen"] == "driver_imitation"

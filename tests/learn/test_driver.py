@@ -179,7 +179,8 @@ def test_teacher_on_a_racing_line_labels_a_pool():
                                           ("view_metres", 0.0), ("steer_grip", -1.0),
                                           ("crash_cost", -1.0), ("bc_floor", -0.5), ("car_row", 0.99),
                                           ("car_row", 0.3), ("imitation_lr_end", -1e-5),
-                                          ("imitation_lr_end", 1e-3)])
+                                          ("imitation_lr_end", 1e-3), ("pedal_expectile", 0.0),
+                                          ("pedal_expectile", 1.0)])
 def test_driver_config_names_the_bad_field(field, value):
     with pytest.raises(ConfigError, match=f"DriverConfig.{field}"):
         train.DriverConfig(**{field: value})
@@ -203,3 +204,37 @@ def test_imitation_rate_decays_to_its_end_value():
     assert moved(start["actor"], done["actor"])
     assert not moved(done["actor"], runner.train_state.params["actor"])
     assert moved(done["critic"], runner.train_state.params["critic"])
+
+
+def test_cautious_pedals_weigh_the_unsafe_side():
+    """pedal_expectile 0.5 is the plain squared error; above it, less brake or more throttle than the label
+    costs more than the mirror error, steering is untouched, and the reported error stays the squared one."""
+    target = jnp.array([[0.2, 0.0, 0.0]])
+    unsafe = target + jnp.array([[0.1, 0.1, -0.1]])  # steer off, more throttle, less brake
+    safe = target + jnp.array([[0.1, -0.1, 0.1]])
+    sq, plain = train.imitation_errors(unsafe, target, 0.5)
+    np.testing.assert_allclose(plain, sq)
+    np.testing.assert_allclose(sq, [0.01, 0.01, 0.01], rtol=1e-5)
+    _, w_unsafe = train.imitation_errors(unsafe, target, 0.8)
+    _, w_safe = train.imitation_errors(safe, target, 0.8)
+    np.testing.assert_allclose(w_unsafe, [0.01, 0.016, 0.016], rtol=1e-5)
+    np.testing.assert_allclose(w_safe, [0.01, 0.004, 0.004], rtol=1e-5)
+
+
+def test_cautious_pedals_brake_at_the_expectile():
+    """Fitted to labels it cannot tell apart (half brake 0, half brake 1), a constant minimises the loss at
+    the labels' expectile: 0.5 at pedal_expectile 0.5, 0.8 at 0.8; throttle at the mirror, 0.2."""
+    labels = jnp.array([[0.0, 0.0, 0.0], [0.0, 1.0, 1.0]])
+    grid = jnp.linspace(0.0, 1.0, 101)
+    for tau, brake_at, throttle_at in ((0.5, 0.5, 0.5), (0.8, 0.8, 0.2)):
+        loss = jax.vmap(lambda c, tau=tau: train.imitation_errors(jnp.full((2, 3), c), labels, tau)[1])(grid)
+        assert float(grid[jnp.argmin(loss[:, 2])]) == pytest.approx(brake_at, abs=0.011)
+        assert float(grid[jnp.argmin(loss[:, 1])]) == pytest.approx(throttle_at, abs=0.011)
+
+
+def test_pedal_expectile_flag_reaches_the_config():
+    from jaxrace.cli.train import _driver_config
+
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "racing", "--pedal-expectile", "0.75"])
+    config = _driver_config(args)
+    assert config.pedal_expectile == 0.75 and config.teacher_line == "min_curvature"
