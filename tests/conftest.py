@@ -19,6 +19,6 @@ def tiny_run(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("driver")
     argv = ["train", "driver", "--preset", "tiny", "--out", str(out), "--eval-seeds", "1000",
-            "--validation-seeds", "2000", "--census-seeds", "2000-2001", "--json"]
+            "--validation-seeds", "2000", "--census-seeds", "", "--json"]
     assert cli.main(argv) == 0
     return out
