@@ -69,9 +69,10 @@ def _add_train(sub) -> None:
     p.add_argument("--out", default=None, help="run directory (default runs/LAYER, make train: runs/default)")
     p.add_argument("--force", action="store_true", help="replace existing exports in --out")
     p.add_argument("--preset", default=None,
-                   help="driver: default | racing | small | tiny (default: default; racing: taught on the "
-                   "min-curvature line); pit: stints | two-compounds | fast | paper (default: stints, the race with "
-                   "compounds, fuel load and safety cars, sim.stints; two-compounds: that race where two compounds "
+                   help="driver: default | racing | long | small | tiny (default: default; racing: taught on the "
+                   "min-curvature line; long: racing trained longer, ~1 h); pit: stints | two-compounds | fast | "
+                   "paper (default: stints, the race with compounds, fuel load and safety cars, sim.stints; "
+                   "two-compounds: that race where two compounds "
                    "must be used; fast: the lap-table race of box or stay out; paper: the source paper's PPO on it)")
     p.add_argument("--updates", type=non_negative_int, default=None,
                    help="override the preset's PPO updates (driver: 0 = imitation only)")

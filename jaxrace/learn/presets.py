@@ -11,7 +11,7 @@ from jaxrace.learn.pit import PAPER_PPO, PitTrainConfig
 from jaxrace.sim.stints import StintConfig
 from jaxrace.sim.strategy import StrategyConfig
 
-DRIVER_PRESETS = ("default", "racing", "small", "tiny")
+DRIVER_PRESETS = ("default", "racing", "long", "small", "tiny")
 JOINT_PRESETS = ("default", "tiny")
 VALIDATION_SEEDS = range(2000, 2010)  # model selection only: never the held-out seeds a report races
 CENSUS_SEEDS = range(2000, 2200)  # the selection's crash census (3-lap races), beside the validation races
@@ -23,15 +23,19 @@ def driver_preset(name: str) -> DriverConfig:
     a gentler braking plan, a wide camera with the car low in the frame (it sees ~88 m ahead) and a teacher that
     plans no faster than it can slow within 80 m, starts anywhere on the lap (some well below racing speed, as
     out of the grid or the pit lane), rare stop requests, and a quarter of its episodes with a safety-car lap to
-    keep the delta on (experiments/results/driver_camera/, make_train_racing/, driver_safety_car/); small: a few
-    minutes; tiny: seconds (tests)."""
+    keep the delta on, and cautious pedals (imitated at their 0.75 expectile, on an imitation rate decayed to
+    3e-5) against the under-braking that crashes a student at corner exit (experiments/results/driver_camera/,
+    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer (the committed
+    export); small: a few minutes; tiny: seconds (tests)."""
     if name == "default":
         return DriverConfig()
     if name == "racing":
         return DriverConfig(teacher_line="min_curvature", teacher_line_margin=3.0, teacher_brake_scale=0.7,
                             steer_grip=1.5, view_metres=110.0, car_row=0.92, teacher_sight=80.0,
                             random_start=0.5, random_start_min_speed=0.2, box_request_rate=0.005,
-                            safety_car_share=0.25)
+                            safety_car_share=0.25, pedal_expectile=0.75, imitation_lr_end=3e-5)
+    if name == "long":  # the racing preset trained twice as long in DAgger and three times in PPO (~1 h)
+        return dataclasses.replace(driver_preset("racing"), imitation_updates=3000, num_updates=900)
     if name == "small":
         return DriverConfig(num_updates=40, imitation_updates=40, track_pool=16)
     if name == "tiny":

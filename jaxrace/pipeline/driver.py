@@ -191,7 +191,7 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
 def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS) -> dict | None:
     """driver.npz = the better of the warm start and the PPO result on validation tracks, judged the way it
     is used: 10-lap races with the one stop the expert's lap table plans, and a crash census (3-lap races on
-    `census_seeds`, evaluate.crash_census). Fewer failures first (census crashes + validation races not
+    `census_seeds`, evaluate.crash_census). Fewer failed tracks first (a census crash or a validation race not
     finished), then the faster: the mean flying lap of the census tracks both finished (without a census, the
     mean T_total of the validation races both finished). Ten races differ by one crash or none at a crash rate
     of a few in a hundred races; PPO trades safety for speed, which only a few hundred races show
@@ -210,19 +210,23 @@ def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS, census_se
     scores = {}
     for name, race in races.items():
         common = [race["t_total_s"][i] for i in both]
-        scores[name] = {"finished": race["finished"], "races": len(seeds),
+        not_finished = [{"seed": seed, "outcome": race["outcome"][i], "laps_done": race["laps_done"][i],
+                         "stops": race["stops"][i]} for i, seed in enumerate(seeds) if race["t_total_s"][i] is None]
+        scores[name] = {"finished": race["finished"], "races": len(seeds), "not_finished": not_finished,
                         "mean_t_total_s_common": sum(common) / len(common) if common else None}
         if census:
             laps = [census[name]["flying_lap_s"][i] for i in clean]
             scores[name] |= {"census_races": len(census_seeds), "census_crashed": census[name]["crashed"],
                              "census_crashed_seeds": census[name]["crashed_seeds"],
                              "census_flying_lap_s_common": sum(laps) / len(laps) if laps else None}
+        # a track counts once: the census may hold the validation tracks, and a hard corner fails both races
+        scores[name]["failed_tracks"] = len({failure["seed"] for failure in not_finished}
+                                            | set(scores[name].get("census_crashed_seeds", ())))
 
     def rank(name):
         score = scores[name]
-        failures = score["races"] - score["finished"] + score.get("census_crashed", 0)
         pace = score["census_flying_lap_s_common"] if census else score["mean_t_total_s_common"]
-        return failures, 1e9 if pace is None else pace
+        return score["failed_tracks"], 1e9 if pace is None else pace
 
     best = min(names, key=rank)
     _copy_as_driver(out / best, out)

@@ -179,26 +179,42 @@ def test_validation_curve_reads_the_run_without_changing_it(tiny_run, tmp_path, 
     assert "--validation-seeds" in capsys.readouterr().err
 
 
-def test_selection_puts_census_crashes_before_pace(tmp_path, monkeypatch):
-    """select_driver: the candidate with fewer failures (census crashes + validation races not finished) is
-    chosen even when the other is faster; with equal failures the faster census pace wins."""
+def test_selection_puts_failed_tracks_before_pace(tmp_path, monkeypatch):
+    """select_driver: the candidate that fails on fewer tracks (a census crash or a validation race not
+    finished, a track failing both counted once) is chosen even when the other is faster; with equal failures
+    the faster census pace wins."""
     from jaxrace.pipeline import driver as pipeline
 
     for name in ("driver_imitation", "driver_ppo"):
         for suffix in (".npz", ".json"):
             (tmp_path / name).with_suffix(suffix).write_text(name)
 
-    def outcome(ppo_crashes, ppo_lap):
-        races = {"driver_imitation": {"finished": 2, "t_total_s": [300.0, 310.0], "plan": [0]},
-                 "driver_ppo": {"finished": 2, "t_total_s": [290.0, 300.0], "plan": [0]}}
-        census = {"driver_imitation": {"crashed": 1, "crashed_seeds": [7], "flying_lap_s": [30.0, None, 31.0]},
-                  "driver_ppo": {"crashed": ppo_crashes, "crashed_seeds": [], "flying_lap_s": [ppo_lap, 29.0, ppo_lap]}}
+    def outcome(ppo_crashed, ppo_lap, ppo_t_total=(290.0, 300.0)):
+        def race(t_total):
+            return {"finished": sum(t is not None for t in t_total), "t_total_s": list(t_total), "plan": [0],
+                    "outcome": ["finished" if t else "crashed" for t in t_total], "laps_done": [10 if t else 3
+                                                                                           for t in t_total],
+                    "stops": [1, 1]}
+
+        races = {"driver_imitation": race((300.0, 310.0)), "driver_ppo": race(ppo_t_total)}
+        laps = {5: ppo_lap, 6: 29.0, 7: ppo_lap}
+        census = {"driver_imitation": {"crashed": 1, "crashed_seeds": [7], "flying_lap_s": [30.0, 30.5, None]},
+                  "driver_ppo": {"crashed": len(ppo_crashed), "crashed_seeds": list(ppo_crashed),
+                                 "flying_lap_s": [None if s in ppo_crashed else laps[s] for s in (5, 6, 7)]}}
         monkeypatch.setattr(pipeline.race_eval, "race_plan", lambda stem, seeds: races[Path(stem).name])
         monkeypatch.setattr(pipeline.evaluate, "crash_census", lambda stem, seeds: census[Path(stem).name])
-        return pipeline.select_driver(tmp_path, tmp_path / "driver_ppo", [1, 2], [5, 6, 7])
+        return pipeline.select_driver(tmp_path, tmp_path / "driver_ppo", [5, 6], [5, 6, 7])
 
-    chosen = outcome(ppo_crashes=2, ppo_lap=29.0)  # faster, one crash more
+    chosen = outcome(ppo_crashed=(5, 6), ppo_lap=29.0)  # faster, one failed track more
     assert chosen["chosen"] == "driver_imitation" and (tmp_path / "driver.npz").read_text() == "driver_imitation"
-    assert chosen["scores"]["driver_ppo"]["census_flying_lap_s_common"] == 29.0  # tracks 5 and 7, both finished
-    assert outcome(ppo_crashes=1, ppo_lap=29.0)["chosen"] == "driver_ppo"
-    assert outcome(ppo_crashes=1, ppo_lap=32.0)["chosen"] == "driver_imitation"
+    assert chosen["scores"]["driver_ppo"]["failed_tracks"] == 2
+    assert outcome(ppo_crashed=(6,), ppo_lap=29.0)["chosen"] == "driver_ppo"
+    assert outcome(ppo_crashed=(6,), ppo_lap=29.0)["scores"]["driver_ppo"]["census_flying_lap_s_common"] == 29.0
+    assert outcome(ppo_crashed=(6,), ppo_lap=32.0)["chosen"] == "driver_imitation"
+    # track 6 fails its validation race and its census race: one failed track, not two
+    both = outcome(ppo_crashed=(6,), ppo_lap=29.0, ppo_t_total=(290.0, None))
+    assert both["scores"]["driver_ppo"]["not_finished"] == [{"seed": 6, "outcome": "crashed", "laps_done": 3,
+                                                              "stops": 1}]
+    assert both["scores"]["driver_ppo"]["failed_tracks"] == 1 and both["chosen"] == "driver_ppo"
+    # a validation race not finished on a track the census passed is a failure of its own
+    assert outcome(ppo_crashed=(6,), ppo_lap=29.0, ppo_t_total=(None, 300.0))["chosen"] == "driver_imitation"
