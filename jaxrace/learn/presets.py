@@ -25,8 +25,8 @@ def driver_preset(name: str) -> DriverConfig:
     out of the grid or the pit lane), rare stop requests, and a quarter of its episodes with a safety-car lap to
     keep the delta on, and cautious pedals (imitated at their 0.75 expectile, on an imitation rate decayed to
     3e-5) against the under-braking that crashes a student at corner exit (experiments/results/driver_camera/,
-    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer (the committed
-    export); small: a few minutes; tiny: seconds (tests)."""
+    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer (its run:
+    experiments/pretrained/long/); small: a few minutes; tiny: seconds (tests)."""
     if name == "default":
         return DriverConfig()
     if name == "racing":
