@@ -32,7 +32,10 @@ HELD_OUT_SEEDS = range(1000, 1020)
 
 
 def start_from(runner, stem: Path, config):
-    """The runner with its actor replaced by an export's (architecture checked array by array)."""
+    """The runner with its actor replaced by an export's (architecture checked array by array). Its exploration
+    noise starts no wider than PPO's after imitation (config.post_imitation_log_std): an imitation export keeps
+    the network's initial std (~0.5; imitation fits the mean only), which would crash a fine-tune's first
+    rollouts; a PPO export's own, narrower noise is kept."""
     meta = export.load_metadata(stem)
     if meta.get("layer") != "driver":
         raise ConfigError(f"warm start {stem}.json is not a driver export")
@@ -45,7 +48,9 @@ def start_from(runner, stem: Path, config):
         actor, _ = export.load_params(stem, template=runner.train_state.params["actor"])
     except ExportError as err:
         raise ExportError(f"warm start {stem}: {err}") from None
-    params = {**runner.train_state.params, "actor": actor}
+    inner = actor["params"]
+    inner = {**inner, "log_std": np.minimum(inner["log_std"], config.post_imitation_log_std).astype(np.float32)}
+    params = {**runner.train_state.params, "actor": {**actor, "params": inner}}
     return runner.replace(train_state=runner.train_state.replace(params=params))
 
 

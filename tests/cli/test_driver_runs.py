@@ -218,3 +218,30 @@ def test_selection_puts_failed_tracks_before_pace(tmp_path, monkeypatch):
     assert both["scores"]["driver_ppo"]["failed_tracks"] == 1 and both["chosen"] == "driver_ppo"
     # a validation race not finished on a track the census passed is a failure of its own
     assert outcome(ppo_crashed=(6,), ppo_lap=29.0, ppo_t_total=(None, 300.0))["chosen"] == "driver_imitation"
+
+
+def test_fine_tune_starts_from_the_export_with_narrow_noise(tiny_run):
+    """start_from: the actor is the export's, array for array, and its exploration noise starts at
+    post_imitation_log_std where the export's is wider (an imitation export keeps the network's initial std)."""
+    import dataclasses
+
+    import jax
+
+    from jaxrace.io import export
+    from jaxrace.learn import driver as driver_lib
+    from jaxrace.learn.presets import driver_preset
+    from jaxrace.pipeline.driver import start_from
+
+    config = driver_preset("tiny")
+    trainer = driver_lib.make_trainer(config)
+    runner = trainer.init(jax.random.PRNGKey(1), trainer.env_params())
+    saved, _ = export.load_params(tiny_run / "driver_imitation")
+    assert np.all(saved["params"]["log_std"] > config.post_imitation_log_std)
+    actor = start_from(runner, tiny_run / "driver_imitation", config).train_state.params["actor"]
+    np.testing.assert_array_equal(actor["params"]["log_std"], np.full(3, config.post_imitation_log_std, np.float32))
+    for path, array in export.flatten_params(saved).items():
+        if not path.endswith("log_std"):
+            np.testing.assert_array_equal(export.flatten_params(actor)[path], array)
+    wide = dataclasses.replace(config, post_imitation_log_std=0.0)  # the export's own noise is narrower: kept
+    kept = start_from(runner, tiny_run / "driver_imitation", wide).train_state.params["actor"]["params"]["log_std"]
+    np.testing.assert_array_equal(kept, saved["params"]["log_std"])
