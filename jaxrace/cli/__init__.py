@@ -102,6 +102,9 @@ def _add_train(sub) -> None:
     drv.add_argument("--imitation-updates", type=non_negative_int, default=None,
                      help="override the preset's imitation (warm-start) updates")
     drv.add_argument("--envs", type=positive_int, default=None, help="override the preset's env batch")
+    drv.add_argument("--track-pool", type=positive_int, default=None,
+                     help="procedural tracks the training episodes draw from (default: the preset's, 256; each "
+                     "holds a 1 MB map in memory)")
     drv.add_argument("--box-rate", type=float, default=None,
                      help="probability that a decision on the approach to the pit entry asks for a stop "
                      "(teaches the pit lane; ~0.02 boxes ~40%% of laps)")
@@ -139,6 +142,9 @@ def _add_train(sub) -> None:
                      "medium only)")
     drv.add_argument("--crash-cost", type=float, default=None,
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
+    drv.add_argument("--clip-apart", action="store_true", default=None,
+                     help="the PPO phase clips the actor's and the critic's gradients apart, not through one global "
+                     "norm (default: the preset's; one norm)")
     drv.add_argument("--bc-floor", type=float, default=None,
                      help="weight the PPO phase's behaviour-cloning term decays to (default: the preset's, 0.5; "
                      "0 = pure RL by the end)")

@@ -103,12 +103,14 @@ def _run_layer(args) -> dict:
 # ------------------------------------------------------------------------------------------------ driver
 # DriverConfig field <- the flag (argparse dest) that overrides the preset's value when given
 DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_updates", "num_envs": "envs",
+                "track_pool": "track_pool",
                 "box_request_rate": "box_rate", "teacher_line": "teacher_line", "teacher_line_margin": "teacher_margin",
                 "teacher_brake_scale": "teacher_brake", "teacher_sight": "teacher_sight",
                 "teacher_pace": "teacher_pace",
                 "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
                 "random_start": "random_start", "random_start_min_speed": "random_start_speed",
-                "crash_cost": "crash_cost", "bc_floor": "bc_floor", "imitation_lr_end": "imitation_lr_end",
+                "crash_cost": "crash_cost", "ppo_clip_apart": "clip_apart",
+                "bc_floor": "bc_floor", "imitation_lr_end": "imitation_lr_end",
                 "pedal_expectile": "pedal_expectile",
                 "safety_car_share": "safety_car_share", "random_compounds": "random_compounds"}
 

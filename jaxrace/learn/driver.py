@@ -87,6 +87,11 @@ class DriverConfig:
     # first noisy rollouts crash, and PPO forgets the driving before it has learned from the crashes.
     bc_coef: float = 2.0
     bc_floor: float = 0.5
+    # The PPO phase clips the actor's and the critic's gradients apart (as imitation always does), not through
+    # one global norm. Shared, a minibatch holding a crash (a large critic gradient, more so at a large
+    # crash_cost) fills the clip and mutes the actor's step on exactly the samples that say what crashes:
+    # Adam evens out a constant scale, not one that drops on some steps (experiments/results/ppo_safety/).
+    ppo_clip_apart: bool = False
     encoder: str = "patch"
     hidden: int = 256
     frame_size: int = 64
@@ -517,6 +522,9 @@ class DriverTrainer:
             )
         else:
             tx = ppo.make_optimizer(cfg.ppo, cfg.num_updates)
+            if cfg.ppo_clip_apart:
+                tx = optax.multi_transform({"actor": tx, "critic": ppo.make_optimizer(cfg.ppo, cfg.num_updates)},
+                                           {"actor": "actor", "critic": "critic"})
             if cfg.imitation_updates:
                 # After imitation, explore close to the imitated policy: wide noise would undo it at once.
                 actor = params["actor"]["params"]

@@ -238,3 +238,27 @@ def test_pedal_expectile_flag_reaches_the_config():
     args = cli.build_parser().parse_args(["train", "driver", "--preset", "racing", "--pedal-expectile", "0.75"])
     config = _driver_config(args)
     assert config.pedal_expectile == 0.75 and config.teacher_line == "min_curvature"
+
+
+def test_ppo_clip_apart_keeps_the_actor_step_from_the_critic_gradients():
+    """ppo_clip_apart: the PPO optimiser's actor step is the same whether the critic's gradients are small or
+    huge; through the one shared global-norm clip (the default) huge critic gradients shrink it."""
+    trainer = train.make_trainer(dataclasses.replace(TINY, imitation_updates=0, ppo_clip_apart=True))
+    runner = trainer.init(jax.random.PRNGKey(0), trainer.env_params())
+    params = runner.train_state.params
+    actor_step = {}
+    for apart in (True, False):
+        trainer = train.make_trainer(dataclasses.replace(TINY, imitation_updates=0, ppo_clip_apart=apart))
+        tx = trainer.with_optimizer(runner, imitation=False).train_state.tx
+        for scale in (1.0, 1e6):
+            grads = {"actor": jax.tree_util.tree_map(jnp.ones_like, params["actor"]),
+                     "critic": jax.tree_util.tree_map(lambda p, s=scale: s * jnp.ones_like(p), params["critic"])}
+            updates, _ = tx.update(grads, tx.init(params), params)
+            actor_step[apart, scale] = np.concatenate([np.ravel(u) for u in jax.tree_util.tree_leaves(
+                updates["actor"])])
+    np.testing.assert_allclose(actor_step[True, 1e6], actor_step[True, 1.0], rtol=1e-6)
+    assert np.abs(actor_step[False, 1e6]).max() < 1e-3 * np.abs(actor_step[False, 1.0]).max()
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "long", "--clip-apart"])
+    from jaxrace.cli.train import _driver_config
+
+    assert _driver_config(args).ppo_clip_apart and not driver_preset("long").ppo_clip_apart
