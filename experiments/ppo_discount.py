@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 
 from jaxrace.cli.progress import MetricsFile, ProgressBar
-from jaxrace.learn.presets import driver_preset
+from jaxrace.learn.presets import VALIDATION_SEEDS, driver_preset
 from jaxrace.pipeline.driver import train_driver
 
 
@@ -39,7 +39,7 @@ def main(argv=None) -> int:
                                  ppo=dataclasses.replace(base.ppo, gamma=args.gamma))
     args.out.mkdir(parents=True, exist_ok=True)
     report = train_driver(config, args.out, init_from=args.init_from.with_suffix(""),
-                          validation_seeds=range(2000, 2010), census_seeds=(), curve_every=300,
+                          validation_seeds=VALIDATION_SEEDS, census_seeds=(), curve_every=300,
                           callbacks=[MetricsFile(args.out / "metrics.jsonl"), ProgressBar("train driver")])
     print(json.dumps({k: report["race"][k] for k in ("completion_rate", "lap_time_ratio", "lap_time_ratio_expert")}))
     return 0

@@ -243,7 +243,7 @@ def test_pedal_expectile_flag_reaches_the_config():
 def test_ppo_clip_apart_keeps_the_actor_step_from_the_critic_gradients():
     """ppo_clip_apart: the PPO optimiser's actor step is the same whether the critic's gradients are small or
     huge; through the one shared global-norm clip (the default) huge critic gradients shrink it."""
-    trainer = train.make_trainer(dataclasses.replace(TINY, imitation_updates=0, ppo_clip_apart=True))
+    trainer = train.make_trainer(dataclasses.replace(TINY, imitation_updates=0))
     runner = trainer.init(jax.random.PRNGKey(0), trainer.env_params())
     params = runner.train_state.params
     actor_step = {}
