@@ -142,6 +142,9 @@ def _add_train(sub) -> None:
                      "medium only)")
     drv.add_argument("--crash-cost", type=float, default=None,
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
+    drv.add_argument("--slide-cost", type=float, default=None,
+                     help="the training env's reward cost per second of friction demand beyond the grip (per unit "
+                     "of slide; default: the preset's, 0)")
     drv.add_argument("--clip-apart", action="store_true", default=None,
                      help="the PPO phase clips the actor's and the critic's gradients apart, not through one global "
                      "norm (default: the preset's; one norm)")

@@ -109,7 +109,7 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
                 "teacher_pace": "teacher_pace",
                 "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
                 "random_start": "random_start", "random_start_min_speed": "random_start_speed",
-                "crash_cost": "crash_cost", "ppo_clip_apart": "clip_apart",
+                "crash_cost": "crash_cost", "slide_cost": "slide_cost", "ppo_clip_apart": "clip_apart",
                 "bc_floor": "bc_floor", "imitation_lr_end": "imitation_lr_end",
                 "pedal_expectile": "pedal_expectile",
                 "safety_car_share": "safety_car_share", "random_compounds": "random_compounds"}

@@ -120,6 +120,9 @@ class DriverConfig:
     # corners entered well below racing speed (as from the grid or out of the pit lane) anywhere on the lap
     random_start_min_speed: float = 0.6
     crash_cost: float = 50.0  # the training env's one-off crash penalty (EnvParams.race.crash_cost)
+    # the training env's cost per second of friction demand past the grip (EnvParams.race.slide_cost): a dense
+    # signal before the crash it often leads to, where the crash cost is one rare, late, heavy-tailed sample
+    slide_cost: float = 0.0
     # the share of training episodes with the safety car out for one of their laps (sim.wrappers.SafetyCarLaps):
     # the teacher keeps under the delta, and the reward costs each m/s above it (EnvParams.race.delta_cost)
     safety_car_share: float = 0.0
@@ -162,7 +165,7 @@ class DriverConfig:
         if not self.steer_grip >= 0.0:
             raise ConfigError(f"DriverConfig.steer_grip must be >= 0 (0 = a fixed steering ratio), got "
                               f"{self.steer_grip}")
-        for name in ("crash_cost", "bc_coef", "bc_floor"):
+        for name in ("crash_cost", "slide_cost", "bc_coef", "bc_floor"):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"DriverConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.teacher_sight is not None and not self.teacher_sight > 0.0:
@@ -288,7 +291,7 @@ class DriverTrainer:
                                  extra_inputs=1 if config.box_input else 0)
         self.critic = Critic()
         race = dict(num_laps=config.num_laps, max_steps=config.max_decisions * config.action_repeat,
-                    crash_cost=config.crash_cost)
+                    crash_cost=config.crash_cost, slide_cost=config.slide_cost)
         self.base_params = self.env.default_params(**race)
 
     # ----------------------------------------------------------------------------------------- set-up

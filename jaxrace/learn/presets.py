@@ -25,8 +25,10 @@ def driver_preset(name: str) -> DriverConfig:
     out of the grid or the pit lane), rare stop requests, and a quarter of its episodes with a safety-car lap to
     keep the delta on, and cautious pedals (imitated at their 0.75 expectile, on an imitation rate decayed to
     3e-5) against the under-braking that crashes a student at corner exit (experiments/results/driver_camera/,
-    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer (its run:
-    experiments/pretrained/long/); small: a few minutes; tiny: seconds (tests)."""
+    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer, with PPO's
+    reward costing friction demand past the grip, which keeps its steering off full lock where the brakes no
+    longer work (its run: experiments/pretrained/long/; experiments/results/ppo_safety/); small: a few
+    minutes; tiny: seconds (tests)."""
     if name == "default":
         return DriverConfig()
     if name == "racing":
@@ -35,7 +37,7 @@ def driver_preset(name: str) -> DriverConfig:
                             random_start=0.5, random_start_min_speed=0.2, box_request_rate=0.005,
                             safety_car_share=0.25, pedal_expectile=0.75, imitation_lr_end=3e-5)
     if name == "long":  # the racing preset trained twice as long in DAgger and three times in PPO (~1 h)
-        return dataclasses.replace(driver_preset("racing"), imitation_updates=3000, num_updates=900)
+        return dataclasses.replace(driver_preset("racing"), imitation_updates=3000, num_updates=900, slide_cost=2.0)
     if name == "small":
         return DriverConfig(num_updates=40, imitation_updates=40, track_pool=16)
     if name == "tiny":

@@ -127,7 +127,8 @@ _NON_NEGATIVE = {
     ),
     "race": (
         "pit_time", "refuel_time", "tyre_change_time", "decision_distance", "off_track_limit", "stall_speed",
-        "grid_spacing", "progress_reward", "time_cost", "off_track_cost", "crash_cost", "delta_cost", "lap_sized_m",
+        "grid_spacing", "progress_reward", "time_cost", "off_track_cost", "crash_cost", "slide_cost", "delta_cost",
+        "lap_sized_m",
     ),
 }
 
@@ -390,6 +391,7 @@ class RaceEnv:
             - rp.time_cost * ev["clock_delta"]
             - rp.off_track_cost * rp.dt * off_track
             - rp.crash_cost * ev["crashed_now"]
+            - rp.slide_cost * rp.dt * car.slide * active
             - rp.delta_cost * rp.dt * ev["delta_excess"]
         )
         out = race.finished | race.crashed | race.stalled

@@ -40,6 +40,11 @@ class RaceParams:
     time_cost: float = 0.1  # per second of race clock (pit time included)
     off_track_cost: float = 1.0  # per second on the grass
     crash_cost: float = 20.0  # once, when leaving the track for good
+    # per second, per unit of `CarState.slide` (friction demand beyond the grip, as a share of it). Demand past
+    # the circle buys nothing (the model clips it), so the cost leaves the fastest driving free; but at full
+    # lock a corner's whole grip goes to cornering and the brakes do nothing, and a policy whose steering
+    # saturates there runs wide. The default 0 leaves the reward as it was.
+    slide_cost: float = 0.0
     # Safety car: at most one per race. It comes out at the line of a lap drawn at reset (each lap from the
     # second to the second-to-last, with probability sc_rate, the first one that comes up) and stays for a
     # whole number of laps drawn from [sc_min_laps, sc_max_laps]. Under it a car must stay within the delta

@@ -177,7 +177,8 @@ def test_teacher_on_a_racing_line_labels_a_pool():
                                           ("teacher_brake_scale", 0.0), ("random_start", 1.5),
                                           ("random_start_min_speed", -0.1), ("random_start_min_speed", 1.2),
                                           ("view_metres", 0.0), ("steer_grip", -1.0),
-                                          ("crash_cost", -1.0), ("bc_floor", -0.5), ("car_row", 0.99),
+                                          ("crash_cost", -1.0), ("slide_cost", -0.1), ("bc_floor", -0.5),
+                                          ("car_row", 0.99),
                                           ("car_row", 0.3), ("imitation_lr_end", -1e-5),
                                           ("imitation_lr_end", 1e-3), ("pedal_expectile", 0.0),
                                           ("pedal_expectile", 1.0)])
@@ -262,3 +263,9 @@ def test_ppo_clip_apart_keeps_the_actor_step_from_the_critic_gradients():
     from jaxrace.cli.train import _driver_config
 
     assert _driver_config(args).ppo_clip_apart and not driver_preset("long").ppo_clip_apart
+    # the slide cost reaches the training env's reward; the long preset prices it, the racing one does not
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "racing", "--slide-cost", "3"])
+    assert _driver_config(args).slide_cost == 3.0 and driver_preset("racing").slide_cost == 0.0
+    assert driver_preset("long").slide_cost > 0.0
+    tiny = dataclasses.replace(driver_preset("tiny"), slide_cost=3.0)
+    assert train.DriverTrainer(tiny).base_params.race.slide_cost == 3.0

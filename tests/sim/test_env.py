@@ -247,6 +247,32 @@ def test_speed_sensitive_steering_turns_a_fast_car_within_its_grip():
     assert half_lock(1.5, 1.0)[1] < half_lock(0.0, 1.0)[1] - 1.0  # braking in the turn: the brakes work
 
 
+def test_slide_cost_charges_each_step_its_friction_demand_past_the_grip():
+    # Full lock and full brakes at 30 m/s: the demand is past the circle. The reward with slide_cost differs
+    # from the one without by exactly slide_cost * dt * slide, step by step; within the grip it costs nothing.
+    env = RaceEnv(EnvConfig(steer_grip=1.5))
+
+    def rewards(slide_cost, action):
+        params = env.default_params(slide_cost=slide_cost)
+        state = reset(env, params)
+        state = state.replace(car=state.car.replace(speed=jnp.full(1, 30.0)))
+        def body(state, _):
+            _, state, reward, _, _ = env.step(KEY, state, jnp.array([action]), params)
+            return state, (reward[0], state.car.slide[0])
+
+        reward, slide = jax.jit(lambda s: jax.lax.scan(body, s, None, 10))(state)[1]
+        return np.asarray(reward), np.asarray(slide)
+
+    base, slide = rewards(0.0, [1.0, 0.0, 1.0, 0.0])
+    costed, slide_again = rewards(3.0, [1.0, 0.0, 1.0, 0.0])
+    assert np.all(slide > 0.5)
+    np.testing.assert_array_equal(slide, slide_again)  # a reward term, not physics
+    np.testing.assert_allclose(base - costed, 3.0 * PARAMS.race.dt * slide, rtol=1e-5, atol=1e-7)
+    within, none = rewards(3.0, [0.2, 0.3, 0.0, 0.0])
+    assert np.all(none == 0.0)
+    np.testing.assert_allclose(within, rewards(0.0, [0.2, 0.3, 0.0, 0.0])[0], atol=1e-7)
+
+
 def test_more_fuel_lowers_acceleration():
     # Above the traction limit the engine's power is what accelerates the car, so mass matters.
     def speed_gain(fuel):
