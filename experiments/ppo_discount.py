@@ -29,12 +29,16 @@ def main(argv=None) -> int:
     parser.add_argument("--init-from", type=Path, default=Path("runs/long/driver_imitation"),
                         help="driver export to start from (default: the long run's DAgger candidate)")
     parser.add_argument("--updates", type=int, default=900, help="PPO updates (default: the long preset's 900)")
+    parser.add_argument("--slide-cost", type=float, default=None,
+                        help="the reward's slide cost (default: the long preset's, 2; session 4's runs: 0)")
     args = parser.parse_args(argv)
     if not 0.0 < args.gamma < 1.0:
         parser.error(f"--gamma must be in (0, 1), got {args.gamma}")
     if not args.init_from.with_suffix(".npz").is_file():
         parser.error(f"--init-from: no file {args.init_from.with_suffix('.npz')}")
     base = driver_preset("long")
+    if args.slide_cost is not None:
+        base = dataclasses.replace(base, slide_cost=args.slide_cost)
     config = dataclasses.replace(base, imitation_updates=0, num_updates=args.updates,
                                  ppo=dataclasses.replace(base.ppo, gamma=args.gamma))
     args.out.mkdir(parents=True, exist_ok=True)
