@@ -26,9 +26,9 @@ def driver_preset(name: str) -> DriverConfig:
     keep the delta on, and cautious pedals (imitated at their 0.75 expectile, on an imitation rate decayed to
     3e-5) against the under-braking that crashes a student at corner exit (experiments/results/driver_camera/,
     make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer, with PPO's
-    reward costing friction demand past the grip, which keeps its steering off full lock where the brakes no
-    longer work (its run: experiments/pretrained/long/; experiments/results/ppo_safety/); small: a few
-    minutes; tiny: seconds (tests)."""
+    reward costing friction demand past the grip, against the full lock (where the brakes no longer work) that
+    the PPO phases' crashes come from; on one seed of two it kept PPO as safe as its start (its run:
+    experiments/pretrained/long/; experiments/results/ppo_safety/); small: a few minutes; tiny: seconds."""
     if name == "default":
         return DriverConfig()
     if name == "racing":
