@@ -22,7 +22,6 @@ import numpy as np
 from jaxrace.cli.args import parse_seeds
 from jaxrace.race import evaluate
 from jaxrace.sim.env import EnvConfig, RaceEnv
-from jaxrace.sim.wrappers import ActionRepeat
 
 
 def saturation(stem: pathlib.Path, seeds: list[int], laps: int, batch: int = 50) -> dict:
@@ -31,32 +30,22 @@ def saturation(stem: pathlib.Path, seeds: list[int], laps: int, batch: int = 50)
     env = RaceEnv(EnvConfig(num_cars=1, track=track_cfg, **evaluate.saved_camera(meta)))
     params = env.default_params(num_laps=laps)
     repeat = meta["env"]["action_repeat"]
-    stepper = ActionRepeat(env, repeat)
     decisions = int(laps * 96.0 / (params.race.dt * repeat))
 
+    def steer_brake_slide(state, action, next_state):
+        return jnp.stack([action[0, 0], action[0, 2], next_state.car.slide[0]])
+
     def one(seed):
-        track = evaluate.held_out_track(seed, track_cfg)
         act, carry = evaluate.driver_policy(actor, actor_params)
-        _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
-
-        def decide(c, _):
-            state, obs, carry, done = c
-            action, carry = act(state, obs, carry, 0.0)
-            obs2, state2, _, done2, _ = stepper.step(jax.random.PRNGKey(0), state, action, params)
-            row = jnp.stack([action[0, 0], action[0, 2], state2.car.slide[0], done.astype(jnp.float32)])
-            state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, state2)
-            obs = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), obs, obs2)
-            return (state, obs, carry, done | jnp.all(done2)), row
-
-        init = (state, env.observe(state, params), carry, jnp.zeros((), bool))
-        (state, *_), rows = jax.lax.scan(decide, init, None, decisions)
+        state, _, rows = evaluate.drive(env, act, carry, params, evaluate.held_out_track(seed, track_cfg),
+                                        laps=laps, repeat=repeat, decisions=decisions, record=steer_brake_slide)
         return state.race.crashed[0], rows
 
     race = jax.jit(jax.vmap(one))
     parts = [jax.device_get(race(jnp.asarray(seeds[i:i + batch]))) for i in range(0, len(seeds), batch)]
     crashed = np.concatenate([p[0] for p in parts])
     rows = np.concatenate([p[1] for p in parts])
-    live = rows[..., 3] == 0
+    live = ~np.isnan(rows[..., 0])  # NaN once the race is over
     steer, brake, slide = (np.abs(rows[..., 0])[live], rows[..., 1][live], rows[..., 2][live])
     return {"crashed": int(crashed.sum()), "lock_0.9": float(np.mean(steer > 0.9)),
             "lock_0.7": float(np.mean(steer > 0.7)), "brake_at_lock": float(np.mean((brake > 0.5) & (steer > 0.7))),

@@ -144,7 +144,10 @@ def _add_train(sub) -> None:
                      help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
     drv.add_argument("--slide-cost", type=float, default=None,
                      help="the training env's reward cost per second of friction demand beyond the grip (per unit "
-                     "of slide; default: the preset's, 0)")
+                     "of slide; default: the preset's: 2 for long, else 0)")
+    drv.add_argument("--steer-bound", type=float, default=None,
+                     help="PPO's greedy steering past this share of the lock costs the policy (DriverConfig."
+                     "steer_bound; default: the preset's, 1 = none)")
     drv.add_argument("--clip-apart", action="store_true", default=None,
                      help="the PPO phase clips the actor's and the critic's gradients apart, not through one global "
                      "norm (default: the preset's; one norm)")
@@ -183,6 +186,10 @@ def _add_train(sub) -> None:
     drv.add_argument("--curve-every", type=int, default=0,
                      help="race the greedy driver on the validation tracks every N updates: validation.jsonl, "
                      "validation_curve.png, train.json's validation_curve (default 0: never; ~10 s each)")
+    drv.add_argument("--snapshot-every", type=int, default=0,
+                     help="keep the PPO phase's driver every N of its updates (OUT/driver_ppo_uN.npz): after "
+                     "imitation, one more candidate of the selection, raced on the validation and census "
+                     "tracks (~1 min each with the default census); default 0: none")
     jnt = p.add_argument_group("joint")
     jnt.add_argument("--driver", default="experiments/pretrained/driver.npz",
                      help="driver export to warm-start from ('' = fresh)")

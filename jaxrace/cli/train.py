@@ -110,6 +110,7 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
                 "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
                 "random_start": "random_start", "random_start_min_speed": "random_start_speed",
                 "crash_cost": "crash_cost", "slide_cost": "slide_cost", "ppo_clip_apart": "clip_apart",
+                "steer_bound": "steer_bound",
                 "bc_floor": "bc_floor", "imitation_lr_end": "imitation_lr_end",
                 "pedal_expectile": "pedal_expectile",
                 "safety_car_share": "safety_car_share", "random_compounds": "random_compounds"}
@@ -151,9 +152,12 @@ def _driver_options(args) -> dict:
         raise UsageError(f"--curve-every must be >= 0 (0: no validation curve), got {args.curve_every}")
     if args.curve_every and not args.validation_seeds:
         raise UsageError("--curve-every races the driver on the validation tracks: give --validation-seeds")
+    if args.snapshot_every < 0:
+        raise UsageError(f"--snapshot-every must be >= 0 (0: no snapshots), got {args.snapshot_every}")
     return {"devices": args.devices, "eval_seeds": args.eval_seeds, "validation_seeds": args.validation_seeds,
             "census_seeds": args.census_seeds,
-            "init_from": init_from, "resume": resume, "curve_every": args.curve_every}
+            "init_from": init_from, "resume": resume, "curve_every": args.curve_every,
+            "snapshot_every": args.snapshot_every}
 
 
 def _train_driver(args) -> dict:

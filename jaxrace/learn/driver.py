@@ -123,6 +123,13 @@ class DriverConfig:
     # the training env's cost per second of friction demand past the grip (EnvParams.race.slide_cost): a dense
     # signal before the crash it often leads to, where the crash cost is one rare, late, heavy-tailed sample
     slide_cost: float = 0.0
+    # During PPO, the greedy steering past this share of the lock costs steer_bound_coef x (the pre-tanh mean's
+    # excess)^2 (1: no bound), as rl_games' bounds loss keeps a squashed mean where noise still moves the action.
+    # With steer_grip 1.5, steering past 1/1.5 ~ 0.67 of the lock asks more than the grip: the excess buys no
+    # cornering, takes the brakes' share of the friction circle, and is where PPO's crashes come from
+    # (experiments/results/ppo_safety/); the reward alone (slide_cost) does not keep it out on every seed.
+    steer_bound: float = 1.0
+    steer_bound_coef: float = 1.0
     # the share of training episodes with the safety car out for one of their laps (sim.wrappers.SafetyCarLaps):
     # the teacher keeps under the delta, and the reward costs each m/s above it (EnvParams.race.delta_cost)
     safety_car_share: float = 0.0
@@ -165,7 +172,10 @@ class DriverConfig:
         if not self.steer_grip >= 0.0:
             raise ConfigError(f"DriverConfig.steer_grip must be >= 0 (0 = a fixed steering ratio), got "
                               f"{self.steer_grip}")
-        for name in ("crash_cost", "slide_cost", "bc_coef", "bc_floor"):
+        if not 0.0 < self.steer_bound <= 1.0:
+            raise ConfigError(f"DriverConfig.steer_bound must be in (0, 1] (a share of the lock; 1: no bound), got "
+                              f"{self.steer_bound}")
+        for name in ("crash_cost", "slide_cost", "bc_coef", "bc_floor", "steer_bound_coef"):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"DriverConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.teacher_sight is not None and not self.teacher_sight > 0.0:
@@ -456,6 +466,10 @@ class DriverTrainer:
         squared, weighted = imitation_errors(jnp.tanh(mean), traj.target, self.config.pedal_expectile)
         loss = loss + mb["bc_weight"][0, 0] * weighted.mean()
         metrics = {**metrics, "imitation_error": squared.mean()}
+        if self.config.steer_bound < 1.0:
+            excess = steer_bound_excess(mean[..., 0], self.config.steer_bound)
+            loss = loss + self.config.steer_bound_coef * jnp.mean(jnp.square(excess))
+            metrics = {**metrics, "steer_past_bound": jnp.mean(excess > 0.0)}
         return jnp.where(mb["actor_on"][0, 0], loss, critic_only), metrics
 
     def _imitation_loss(self, params, mb):
@@ -535,6 +549,11 @@ class DriverTrainer:
                 params = {**params, "actor": {**params["actor"], "params": actor}}
         state = TrainState.create(apply_fn=None, params=params, tx=tx)
         return runner.replace(train_state=state)
+
+
+def steer_bound_excess(steer_mean, bound: float):
+    """How far a pre-tanh steering mean lies past the one whose greedy action is `bound` of the lock (0 inside)."""
+    return jnp.maximum(jnp.abs(steer_mean) - jnp.arctanh(bound), 0.0)
 
 
 def imitation_errors(action, target, pedal_expectile: float = 0.5):

@@ -4,8 +4,9 @@ race of the chosen driver on held-out tracks.
 
 Files: `metrics.jsonl` is the face's (a callback); here `checkpoint.npz` + `.json` (actor and critic, replaced
 each chunk), `resume.npz` (the whole training state and the loop's position, one atomic file),
-`driver_imitation.npz` / `driver_ppo.npz` (the two candidates), `driver.npz` + `.json` (the chosen one: all a
-race needs), `race.json`, `train.json`; `curve.png` when `figures` is given.
+`driver_imitation.npz` / `driver_ppo.npz` (the two candidates), `driver_ppo_uN.npz` (PPO after N of its updates,
+more candidates, when `snapshot_every` is given), `driver.npz` + `.json` (the chosen one: all a race needs),
+`race.json`, `train.json`; `curve.png` when `figures` is given.
 """
 
 from __future__ import annotations
@@ -78,6 +79,32 @@ class _KeepWarmStart:
                                   self.seed)
 
 
+class _Snapshots:
+    """OUT/driver_ppo_uN.npz every `every` PPO updates before its last (the final export): candidates of the
+    selection beside the two phase ends. PPO's crash rate moves between checkpoints of one run by more than
+    its validation curve shows (experiments/results/ppo_safety/), so a census picks among them."""
+
+    def __init__(self, out: Path, config, seed: int, every: int):
+        self.out, self.config, self.seed, self.every = out, config, seed, every
+
+    def on_chunk(self, row, runner) -> None:
+        if row["phase"] != "ppo":
+            return
+        done = row["update"] - self.config.imitation_updates  # PPO updates so far
+        if done % self.every == 0 and done < self.config.num_updates:
+            actor = jax.tree_util.tree_map(np.asarray, gather(runner.train_state.params["actor"]))
+            artifacts.save_driver(self.out / snapshot_name(done), actor, self.config, self.seed)
+
+
+def snapshot_name(ppo_updates: int) -> str:
+    return f"driver_ppo_u{ppo_updates}"
+
+
+def snapshot_updates(config, every: int) -> list[int]:
+    """The PPO updates after which `_Snapshots` keeps a candidate (0: none)."""
+    return list(range(every, config.num_updates, every)) if every else []
+
+
 class _ValidationCurve:
     """OUT/validation.jsonl: every `every` updates, the greedy driver raced alone on the validation tracks (3
     laps): completion, crashes, mean flying lap and its ratio to the expert's, beside the update and phase. The
@@ -110,17 +137,24 @@ class _ValidationCurve:
 def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, devices: int = 1,
                  eval_seeds=HELD_OUT_SEEDS, validation_seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS,
                  init_from: Path | None = None, resume: bool = False, callbacks=(), should_stop=lambda: False,
-                 figures=None, curve_every: int = 0) -> dict:
+                 figures=None, curve_every: int = 0, snapshot_every: int = 0) -> dict:
     """Train a driver into `out` (see the module docstring) and return the run's report (train.json).
     init_from: a driver export of the same architecture to start the actor from (fine-tuning; the critic
     starts fresh). resume: continue from OUT/resume.npz (same config and seed). curve_every: race the driver
     on the validation tracks every that many updates (OUT/validation.jsonl, validation_curve.png; 0: never).
+    snapshot_every: keep the PPO phase's driver every that many of its updates (OUT/driver_ppo_uN; 0: none), one
+    more candidate of the selection where there is one (imitation, then PPO).
     Several processes (jax.distributed started): the env batch spans all their devices; process 0 writes every
     file, races and reports, the others train beside it and return {"process": k, "updates": n}."""
     if curve_every < 0:
         raise ConfigError(f"curve_every must be >= 0 (0: no validation curve), got {curve_every}")
     if curve_every and not len(validation_seeds):
         raise ConfigError("a validation curve (curve_every > 0) races on the validation tracks: none were given")
+    if snapshot_every < 0:
+        raise ConfigError(f"snapshot_every must be >= 0 (0: no snapshots), got {snapshot_every}")
+    if snapshot_every % config.updates_per_chunk:
+        raise ConfigError(f"snapshot_every ({snapshot_every}) must be a multiple of the chunk's "
+                          f"{config.updates_per_chunk} updates (a snapshot is taken between chunks)")
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -145,6 +179,7 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     if writer:
         callbacks = [_Checkpoint(out, config, seed), _KeepWarmStart(out, config, seed), *callbacks]
         callbacks += [curve] if curve is not None else []
+        callbacks += [_Snapshots(out, config, seed, snapshot_every)] if snapshot_updates(config, snapshot_every) else []
     result = loop.run(phases, runner, decisions_per_update=config.num_envs * config.num_steps, callbacks=callbacks,
                       resume_path=out / "resume.npz", identity=identity, resume=resume, place=place,
                       should_stop=should_stop)
@@ -158,7 +193,9 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
         figures.training_curve(out / "curve.png", history)
         if curve is not None and curve.rows:
             figures.validation_curve(out / "validation_curve.png", curve.rows)
-    selection = select_driver(out, final_stem, validation_seeds, census_seeds)
+    snapshots = [snapshot_name(n) for n in snapshot_updates(config, snapshot_every)
+                 if (out / snapshot_name(n)).with_suffix(".npz").is_file()]  # a resumed run may not have them all
+    selection = select_driver(out, final_stem, validation_seeds, census_seeds, snapshots=snapshots)
     npz, meta = export.paths_for(out / "driver")
     decisions_per_update = config.num_envs * config.num_steps
     report = {
@@ -181,8 +218,11 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     }
     if eval_seeds:
         chosen = selection["chosen"] if selection else "driver"
-        # each candidate once on the held-out tracks; driver.npz is a copy of the chosen one, so its race is that
-        for name in ("driver_imitation", "driver_ppo") if selection else ("driver",):
+        # each phase end (and a chosen snapshot) once on the held-out tracks; driver.npz is a copy of the chosen
+        # one, so its race is that
+        names = ("driver_imitation", "driver_ppo") if selection else ("driver",)
+        names += (chosen,) if chosen not in names + ("driver",) else ()
+        for name in names:
             race = evaluate.race_export(out / name, list(eval_seeds), laps=3)
             if selection:
                 report[f"race_{name}"] = race
@@ -193,9 +233,10 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     return report
 
 
-def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS) -> dict | None:
-    """driver.npz = the better of the warm start and the PPO result on validation tracks, judged the way it
-    is used: 10-lap races with the one stop the expert's lap table plans, and a crash census (3-lap races on
+def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS,
+                  snapshots=()) -> dict | None:
+    """driver.npz = the best of the warm start, the PPO result and its `snapshots` on validation tracks, judged
+    the way it is used: 10-lap races with the one stop the expert's lap table plans, and a crash census (3-lap races on
     `census_seeds`, evaluate.crash_census). Fewer failed tracks first (a census crash or a validation race not
     finished), then the faster: the mean flying lap of the census tracks both finished (without a census, the
     mean T_total of the validation races both finished). Ten races differ by one crash or none at a crash rate
@@ -206,7 +247,7 @@ def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS, census_se
     if not len(seeds):  # no selection asked for: the final candidate (PPO's) is the driver
         _copy_as_driver(final_stem, out)
         return None
-    names = ("driver_imitation", "driver_ppo")
+    names = ("driver_imitation", *snapshots, "driver_ppo")
     races = {name: race_eval.race_plan(out / name, list(seeds)) for name in names}
     census = {name: evaluate.crash_census(out / name, list(census_seeds)) for name in names} if len(census_seeds) \
         else {}

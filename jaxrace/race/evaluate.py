@@ -65,12 +65,18 @@ def driver_policy(actor: DriverActor, actor_params):
     return act, ResetLSTM.initial_carry(1, actor.hidden)
 
 
+def path_point(state, action, next_state):
+    """drive's default record: car 0's x, y and speed when it decides."""
+    return jnp.stack([state.car.x[0], state.car.y[0], state.car.speed[0]])
+
+
 def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, decisions: int, box=None,
-          safety_car=None):
+          safety_car=None, record=path_point):
     """Car 0 races `laps` laps from the grid under `act(state, obs, carry, box) -> (action, carry)`, a decision
     every `repeat` physics steps. safety_car: (first lap, lap after the last), 0-based, of a safety car out in
-    this race (None: none). Returns (final state, lap times (laps,), path (decisions, 3): x, y, speed at each
-    decision, NaN once the race is over)."""
+    this race (None: none). record(state, action, next state) -> (k,): what the path keeps of each decision.
+    Returns (final state, lap times (laps,), path (decisions, k): by default x, y, speed at each decision; NaN
+    once the race is over)."""
     stepper = ActionRepeat(env, repeat)
     params = params.replace(race=params.race.replace(num_laps=laps))
     _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
@@ -84,8 +90,7 @@ def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, de
         state, obs, carry, done, lap_times = c
         env_action, carry = act(state, obs, carry, 0.0 if box is None else box)
         obs2, state2, _, done2, _ = stepper.step(jax.random.PRNGKey(0), state, env_action, params)
-        point = jnp.stack([state.car.x[0], state.car.y[0], state.car.speed[0]])
-        point = jnp.where(done, jnp.nan, point)
+        point = jnp.where(done, jnp.nan, record(state, env_action, state2))
         # a finished race stays finished: freeze the state once done
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, state2)
         obs = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), obs, obs2)

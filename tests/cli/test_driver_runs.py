@@ -153,15 +153,21 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
     assert position["at"]["chunk"] >= 1 and position["at"]["rows"] == position["at"]["chunk"]
 
 
-def test_validation_curve_reads_the_run_without_changing_it(tiny_run, tmp_path, capsys):
+def test_validation_curve_and_snapshots_read_the_run_without_changing_it(tiny_run, tmp_path, capsys):
     """--curve-every races the greedy driver on the validation tracks during training: its rows come at the
-    multiples of N, in each phase, and the run's exports are byte-identical to a run without it."""
+    multiples of N, in each phase. --snapshot-every keeps PPO's driver after N of its updates as one more
+    candidate of the selection. The run's exports are byte-identical to a run without either."""
     out = tmp_path / "curve"
     args = ["train", "driver", "--preset", "tiny", "--eval-seeds", "", "--validation-seeds", "2000",
             "--census-seeds", "2000-2001", "--json", "--out", str(out)]
-    assert cli.main(args + ["--curve-every", "4"]) == 0
+    assert cli.main(args + ["--curve-every", "4", "--snapshot-every", "2"]) == 0
     for name in ("driver_ppo.npz", "driver_imitation.npz"):
         assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
+    # tiny: 4 PPO updates in chunks of 2; the one after 4 is driver_ppo itself
+    assert sorted(p.name for p in out.glob("driver_ppo_u*")) == ["driver_ppo_u2.json", "driver_ppo_u2.npz"]
+    from jaxrace.io import export
+
+    assert export.load_metadata(out / "driver_ppo_u2")["layer"] == "driver"  # a driver export a race can load
     rows = [json.loads(line) for line in (out / "validation.jsonl").read_text().splitlines()]
     assert [(r["update"], r["phase"]) for r in rows] == [(4, "imitation"), (8, "ppo")]
     for r in rows:
@@ -169,10 +175,16 @@ def test_validation_curve_reads_the_run_without_changing_it(tiny_run, tmp_path, 
     report = json.loads((out / "train.json").read_text())
     assert report["validation_curve"] == rows
     assert report["selection"]["census_seeds"] == [2000, 2001]
+    assert set(report["selection"]["scores"]) == {"driver_imitation", "driver_ppo_u2", "driver_ppo"}
     for score in report["selection"]["scores"].values():
         assert score["census_races"] == 2 and 0 <= score["census_crashed"] <= 2
+    assert (out / "driver.npz").read_bytes() == (out / f"{report['selection']['chosen']}.npz").read_bytes()
     assert (out / "validation_curve.png").stat().st_size > 0
     capsys.readouterr()
+    assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--snapshot-every", "3"]) == 2  # not between chunks
+    assert "snapshot_every" in capsys.readouterr().err
+    assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--snapshot-every", "-2"]) == 2
+    assert "--snapshot-every" in capsys.readouterr().err
     assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--curve-every", "-1"]) == 2
     assert "--curve-every" in capsys.readouterr().err
     assert cli.main(args[:-1] + [str(tmp_path / "bad"), "--curve-every", "4", "--validation-seeds", ""]) == 2

@@ -178,6 +178,7 @@ def test_teacher_on_a_racing_line_labels_a_pool():
                                           ("random_start_min_speed", -0.1), ("random_start_min_speed", 1.2),
                                           ("view_metres", 0.0), ("steer_grip", -1.0),
                                           ("crash_cost", -1.0), ("slide_cost", -0.1), ("bc_floor", -0.5),
+                                          ("steer_bound", 0.0), ("steer_bound", 1.2), ("steer_bound_coef", -1.0),
                                           ("car_row", 0.99),
                                           ("car_row", 0.3), ("imitation_lr_end", -1e-5),
                                           ("imitation_lr_end", 1e-3), ("pedal_expectile", 0.0),
@@ -269,3 +270,31 @@ def test_ppo_clip_apart_keeps_the_actor_step_from_the_critic_gradients():
     assert driver_preset("long").slide_cost > 0.0
     tiny = dataclasses.replace(driver_preset("tiny"), slide_cost=3.0)
     assert train.DriverTrainer(tiny).base_params.race.slide_cost == 3.0
+
+
+def test_steer_bound_costs_the_steering_mean_past_its_share_of_the_lock():
+    """steer_bound: PPO's loss grows by exactly steer_bound_coef x the mean squared excess of the pre-tanh
+    steering mean past artanh(bound), nothing where it lies inside, and the term's gradient pulls the mean back;
+    1 (the default) leaves the loss as it was."""
+    config = dataclasses.replace(TINY, critic_warmup_updates=0)
+    plain = train.make_trainer(config)
+    env_params = plain.env_params()
+    profiles = plain.profiles(env_params)
+    runner = plain.init(jax.random.PRNGKey(0), env_params)
+    after, traj, _ = plain._rollout(runner, env_params, profiles, jnp.zeros(()), False)
+    batch = plain._batch(runner, after, traj)
+    params = after.train_state.params
+    mean = np.asarray(plain._policy(params, batch)[0][..., 0])
+    bound = float(np.tanh(np.median(np.abs(mean))))  # half the decisions past it
+    bounded = train.make_trainer(dataclasses.replace(config, steer_bound=bound, steer_bound_coef=2.0))
+    (loss, metrics), (loss_b, metrics_b) = plain._ppo_loss(params, batch), bounded._ppo_loss(params, batch)
+    excess = np.maximum(np.abs(mean) - np.arctanh(bound), 0.0)
+    assert 0.3 < np.mean(excess > 0) < 0.7 and "steer_past_bound" not in metrics
+    np.testing.assert_allclose(float(loss_b - loss), 2.0 * np.mean(excess ** 2), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(float(metrics_b["steer_past_bound"]), np.mean(excess > 0), atol=1e-6)
+    term = jax.grad(lambda m: jnp.mean(jnp.square(train.steer_bound_excess(m, bound))))(jnp.asarray(mean))
+    assert np.all(np.asarray(term) * mean >= 0.0) and np.all(np.asarray(term)[excess == 0] == 0.0)
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "long", "--steer-bound", "0.7"])
+    from jaxrace.cli.train import _driver_config
+
+    assert _driver_config(args).steer_bound == 0.7 and driver_preset("racing").steer_bound == 1.0
