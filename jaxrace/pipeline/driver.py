@@ -85,13 +85,12 @@ class _Snapshots:
     its validation curve shows (experiments/results/ppo_safety/), so a census picks among them."""
 
     def __init__(self, out: Path, config, seed: int, every: int):
-        self.out, self.config, self.seed, self.every = out, config, seed, every
+        self.out, self.config, self.seed = out, config, seed
+        self.at = set(snapshot_updates(config, every))
 
     def on_chunk(self, row, runner) -> None:
-        if row["phase"] != "ppo":
-            return
         done = row["update"] - self.config.imitation_updates  # PPO updates so far
-        if done % self.every == 0 and done < self.config.num_updates:
+        if row["phase"] == "ppo" and done in self.at:
             actor = jax.tree_util.tree_map(np.asarray, gather(runner.train_state.params["actor"]))
             artifacts.save_driver(self.out / snapshot_name(done), actor, self.config, self.seed)
 
@@ -221,7 +220,8 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
         # each phase end (and a chosen snapshot) once on the held-out tracks; driver.npz is a copy of the chosen
         # one, so its race is that
         names = ("driver_imitation", "driver_ppo") if selection else ("driver",)
-        names += (chosen,) if chosen not in names + ("driver",) else ()
+        if chosen not in names + ("driver",):  # a snapshot
+            names += (chosen,)
         for name in names:
             race = evaluate.race_export(out / name, list(eval_seeds), laps=3)
             if selection:
@@ -236,12 +236,13 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
 def select_driver(out: Path, final_stem: Path, seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS,
                   snapshots=()) -> dict | None:
     """driver.npz = the best of the warm start, the PPO result and its `snapshots` on validation tracks, judged
-    the way it is used: 10-lap races with the one stop the expert's lap table plans, and a crash census (3-lap races on
-    `census_seeds`, evaluate.crash_census). Fewer failed tracks first (a census crash or a validation race not
-    finished), then the faster: the mean flying lap of the census tracks both finished (without a census, the
-    mean T_total of the validation races both finished). Ten races differ by one crash or none at a crash rate
-    of a few in a hundred races; PPO trades safety for speed, which only a few hundred races show
-    (experiments/results/cautious_pedals/). No seeds: no selection, driver.npz is the final candidate."""
+    the way it is used: 10-lap races with the one stop the expert's lap table plans, and a crash census (3-lap
+    races on `census_seeds`, evaluate.crash_census). Fewer failed tracks first (a census crash or a validation
+    race not finished), then the faster: the mean flying lap of the census tracks every candidate finished
+    (without a census, the mean T_total of the validation races every candidate finished). Ten races differ by
+    one crash or none at a crash rate of a few in a hundred races; PPO trades safety for speed, which only a few
+    hundred races show (experiments/results/cautious_pedals/). No seeds: no selection, driver.npz is the final
+    candidate."""
     if final_stem.name == "driver":
         return None
     if not len(seeds):  # no selection asked for: the final candidate (PPO's) is the driver
