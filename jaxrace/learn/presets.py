@@ -25,10 +25,11 @@ def driver_preset(name: str) -> DriverConfig:
     out of the grid or the pit lane), rare stop requests, and a quarter of its episodes with a safety-car lap to
     keep the delta on, and cautious pedals (imitated at their 0.75 expectile, on an imitation rate decayed to
     3e-5) against the under-braking that crashes a student at corner exit (experiments/results/driver_camera/,
-    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer, with PPO's
-    reward costing friction demand past the grip, against the full lock (where the brakes no longer work) that
-    the PPO phases' crashes come from; on one seed of two it kept PPO as safe as its start (its run:
-    experiments/pretrained/long/; experiments/results/ppo_safety/); small: a few minutes; tiny: seconds."""
+    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer, against the full
+    lock (where the brakes no longer work) that the PPO phases' crashes come from: PPO's reward costs friction
+    demand past the grip and its loss the greedy steering past the grip's share of the lock (its run, where the
+    selection chose a PPO snapshot: experiments/pretrained/long/; experiments/results/ppo_safety/); small: a
+    few minutes; tiny: seconds."""
     if name == "default":
         return DriverConfig()
     if name == "racing":
@@ -37,7 +38,8 @@ def driver_preset(name: str) -> DriverConfig:
                             random_start=0.5, random_start_min_speed=0.2, box_request_rate=0.005,
                             safety_car_share=0.25, pedal_expectile=0.75, imitation_lr_end=3e-5)
     if name == "long":  # the racing preset trained twice as long in DAgger and three times in PPO (~1 h)
-        return dataclasses.replace(driver_preset("racing"), imitation_updates=3000, num_updates=900, slide_cost=2.0)
+        return dataclasses.replace(driver_preset("racing"), imitation_updates=3000, num_updates=900, slide_cost=2.0,
+                                   steer_bound=0.67)
     if name == "small":
         return DriverConfig(num_updates=40, imitation_updates=40, track_pool=16)
     if name == "tiny":

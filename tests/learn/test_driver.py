@@ -298,3 +298,4 @@ def test_steer_bound_costs_the_steering_mean_past_its_share_of_the_lock():
     from jaxrace.cli.train import _driver_config
 
     assert _driver_config(args).steer_bound == 0.7 and driver_preset("racing").steer_bound == 1.0
+    assert driver_preset("long").steer_bound < 1.0
