@@ -87,6 +87,10 @@ def _add_train(sub) -> None:
     pit.add_argument("--table", default=None,
                      help="fast/paper: lap table: 'expert' (default; packaged, measured on the full env), "
                      "'synthetic', or a JSON written by `jaxrace calibrate`")
+    pit.add_argument("--fuel-margin", type=float, default=None,
+                     help="fast/paper: the fuel a plan keeps in reserve, in laps of fuel: a lap started with less "
+                     "than (1 + margin) x its burn counts as running dry (default: 0.2 for the fast preset's race_time "
+                     "reward, else 0)")
     pit.add_argument("--sc-rate", type=float, default=None,
                      help="stints: chance a safety car starts on each eligible green lap (default: the race's, "
                      "0.058)")

@@ -265,10 +265,10 @@ def _train_pit(args) -> dict:
     if not args.force and (npz_path.exists() or json_path.exists()):
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
     if args.preset in STINT_PRESETS:
-        for flag in ("table", "reward"):
-            if getattr(args, flag) is not None:
-                raise UsageError(f"--{flag} belongs to the lap-table race (--preset fast or paper); the default "
-                                 "race is the stint race (--preset stints)")
+        for flag in ("table", "reward", "fuel_margin"):
+            if getattr(args, flag, None) is not None:
+                raise UsageError(f"--{flag.replace('_', '-')} belongs to the lap-table race (--preset fast or paper); "
+                                 "the default race is the stint race (--preset stints)")
         return _train_stint_pit(args, out_dir)
     args.reward, args.table = args.reward or "race_time", args.table or "expert"
     for flag in ("sc_rate", "fuel_options", "two_compounds", "stint_fit"):
@@ -282,6 +282,10 @@ def _train_pit(args) -> dict:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
+    if getattr(args, "fuel_margin", None) is not None:
+        if not 0.0 <= args.fuel_margin < 1.0:
+            raise UsageError(f"--fuel-margin must be in [0, 1) laps of fuel, got {args.fuel_margin}")
+        config = dataclasses.replace(config, env=dataclasses.replace(config.env, fuel_margin=args.fuel_margin))
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
                        figures=figures()).to_dict()

@@ -51,15 +51,23 @@ def driver_preset(name: str) -> DriverConfig:
 
 # Track lengths of the procedural generator span ~0.5x to ~1.6x their mean; fuel, wear and lap time follow.
 TRACK_LENGTH_SCALE = (0.5, 1.7)
+# A lap on a real track burnt up to 1.13x the table's prediction among the laps started below 0.3 of a tank
+# (the learned driver, validation tracks 2000-2019, experiments/fuel_misfit.py): the plan keeps 0.2 laps spare.
+FUEL_MARGIN = 0.2
+# Beside its length, a track's fuel per lap ran 0.91-1.14x the table's, its wear 0.89-1.13x (anticorrelated) and
+# its lap time 0.91-1.08x (validation tracks 2000-2019, laps 2-6 of the learned driver with no stop).
+RATE_SPREAD = 0.15
 
 
 def pit_preset(name: str = "fast", reward_mode: str = "race_time", race_laps: int = 10) -> PitTrainConfig:
     env = StrategyConfig(race_laps=race_laps, reward_mode=reward_mode)
     if name == "fast":
-        if reward_mode == "race_time":  # trained across track lengths, reading its lap's fuel and wear
-            env = dataclasses.replace(env, length_scale=TRACK_LENGTH_SCALE, observe_rates=True)
-        # 60 updates: every one of 8 seeds reaches the DP optimum of the driver's table (30: 7 of 8)
-        config = PitTrainConfig(env=env, num_updates=60 if reward_mode == "race_time" else 30)
+        if reward_mode == "race_time":  # trained across tracks (length and rates), reading its lap's fuel and wear
+            env = dataclasses.replace(env, length_scale=TRACK_LENGTH_SCALE, rate_spread=RATE_SPREAD,
+                                      observe_rates=True, fuel_margin=FUEL_MARGIN)
+        # 300 updates: 8 of 8 seeds at the DP optimum of the packaged table, 7 of 8 on the long driver's, where no
+        # stop beats one by 1.7 % (150: 8 and 1; 60: 3 and 2; experiments/results/strategist_margin/)
+        config = PitTrainConfig(env=env, num_updates=300 if reward_mode == "race_time" else 30)
         if reward_mode != "race_time":  # Eq. 5 rewards are O(100): the paper's discount keeps returns bounded
             config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, gamma=0.99))
         return config

@@ -10,7 +10,9 @@ as the whole lap's: the entry is near the line). Given the table both carry the 
 pit-entry reading is what a car on track reports when the decision is due.
 
 Running dry: fuel at lap start below that lap's fuel use is a DNF. The step adds `dnf_penalty_s` to the race
-clock (so T_total of a DNF = time so far + penalty) and the episode terminates.
+clock (so T_total of a DNF = time so far + penalty) and the episode terminates. With `fuel_margin` m > 0 a lap
+must start with (1 + m) times its fuel use, else it counts as running dry: a plan then keeps m of a lap's fuel in
+reserve at every line, against a track that burns more than the table says (the DP optimum plans the same rule).
 """
 
 from __future__ import annotations
@@ -161,12 +163,19 @@ class StrategyConfig:
     # Tracks differ in length, and fuel, wear and lap time scale with it. Each training race draws a length
     # factor from this range and scales the table's lap time, fuel and wear by it ((1, 1): the table as it is).
     length_scale: tuple = (1.0, 1.0)
+    # Tracks of one length still differ: one of long straights burns more fuel and wears its tyres less than a
+    # twisty one. Each training race also draws its own factors on fuel, on wear and on lap time, each from
+    # [1 - rate_spread, 1 + rate_spread] (0: every track is the table scaled to its length).
+    rate_spread: float = 0.0
     # Also observe this lap's fuel and wear (what a car on track measures over its last lap): with
-    # length_scale, the strategist can then tell a long track from a short one.
+    # length_scale and rate_spread, the strategist can then tell one track from another.
     observe_rates: bool = False
     # Training aid: start episodes at a random lap with random levels, so states off the greedy path
     # are visited. The evaluation race always starts at lap 0, full.
     random_starts: bool = False
+    # The reserve a plan keeps, in laps of fuel: a lap started with less than (1 + fuel_margin) x its fuel use
+    # runs dry. A table is a mean over tracks and levels; a real track can burn a few per cent more a lap.
+    fuel_margin: float = 0.0
 
     def __post_init__(self):
         if self.reward_mode not in REWARD_MODES:
@@ -177,6 +186,10 @@ class StrategyConfig:
         if not 0.0 < lo <= hi:
             raise ValueError(f"length_scale must be (lo, hi) with 0 < lo <= hi, got {self.length_scale}")
         object.__setattr__(self, "length_scale", (float(lo), float(hi)))
+        if not 0.0 <= self.rate_spread < 1.0:
+            raise ValueError(f"rate_spread must be in [0, 1), got {self.rate_spread}")
+        if not 0.0 <= self.fuel_margin < 1.0:
+            raise ValueError(f"fuel_margin must be in [0, 1) laps of fuel, got {self.fuel_margin}")
 
     @property
     def obs_dim(self) -> int:
@@ -192,12 +205,17 @@ class StrategyState:
     stops: jax.Array  # int32
     dnf: jax.Array  # bool
     scale: jax.Array = 1.0  # this race's track-length factor on lap time, fuel and wear
+    # this track's own factors on top of its length's (StrategyConfig.rate_spread)
+    time_factor: jax.Array = 1.0
+    fuel_factor: jax.Array = 1.0
+    tire_factor: jax.Array = 1.0
 
 
 def lap_outcome(state: StrategyState, table: LapTable):
     """(lap_time, fuel_used, tire_used) of the lap starting at the state's levels, on its track."""
     lap_time, fuel_used, tire_used = table.lookup(state.fuel, state.tire)
-    return lap_time * state.scale, fuel_used * state.scale, tire_used * state.scale
+    return (lap_time * state.scale * state.time_factor, fuel_used * state.scale * state.fuel_factor,
+            tire_used * state.scale * state.tire_factor)
 
 
 def scaled_table(table: LapTable, scale) -> LapTable:
@@ -223,7 +241,9 @@ def observe(state: StrategyState, table: LapTable, config: StrategyConfig) -> ja
     return jnp.stack(features, axis=-1).astype(jnp.float32)
 
 
-def start_state(fuel=1.0, tire=1.0, lap=0, scale=1.0) -> StrategyState:
+def start_state(fuel=1.0, tire=1.0, lap=0, scale=1.0, factors=(1.0, 1.0, 1.0)) -> StrategyState:
+    """factors: the track's own (lap time, fuel, wear) factors beside its length's."""
+    time_factor, fuel_factor, tire_factor = (jnp.asarray(f, jnp.float32) for f in factors)
     return StrategyState(
         lap=jnp.asarray(lap, jnp.int32),
         fuel=jnp.asarray(fuel, jnp.float32),
@@ -232,6 +252,9 @@ def start_state(fuel=1.0, tire=1.0, lap=0, scale=1.0) -> StrategyState:
         stops=jnp.asarray(0, jnp.int32),
         dnf=jnp.asarray(False),
         scale=jnp.asarray(scale, jnp.float32),
+        time_factor=time_factor,
+        fuel_factor=fuel_factor,
+        tire_factor=tire_factor,
     )
 
 
@@ -284,9 +307,12 @@ class StrategyEnv:
 
     def reset(self, key: jax.Array, params: StrategyParams) -> tuple[jax.Array, StrategyState]:
         config = self.config
-        k_start, k_scale = jax.random.split(key)
+        k_start, k_scale, k_factors = jax.random.split(key, 3)
         lo, hi = config.length_scale
         scale = jax.random.uniform(k_scale, minval=lo, maxval=hi) if hi > lo else lo
+        spread = config.rate_spread
+        factors = (jax.random.uniform(k_factors, (3,), minval=1.0 - spread, maxval=1.0 + spread) if spread
+                   else jnp.ones((3,)))
         if config.random_starts:
             k_lap, k_fuel, k_tire = jax.random.split(k_start, 3)
             state = start_state(
@@ -294,9 +320,10 @@ class StrategyEnv:
                 tire=jax.random.uniform(k_tire, minval=0.1, maxval=1.0),
                 lap=jax.random.randint(k_lap, (), 0, config.race_laps),
                 scale=scale,
+                factors=tuple(factors),
             )
         else:
-            state = start_state(scale=scale)
+            state = start_state(scale=scale, factors=tuple(factors))
         return self.observe(state, params), state
 
     def step(self, key: jax.Array, state: StrategyState, action: jax.Array, params: StrategyParams):
@@ -304,7 +331,7 @@ class StrategyEnv:
         del key  # the lap model is deterministic
         config, table = self.config, params.table
         lap_time, fuel_used, tire_used = lap_outcome(state, table)
-        dnf = state.fuel < fuel_used
+        dnf = state.fuel < fuel_used * (1.0 + config.fuel_margin)
         box = (action == BOX) & ~dnf
         lap_seconds = jnp.where(dnf, config.dnf_penalty_s, lap_time + box * table.stop_cost)
         fuel_at_entry = jnp.maximum(state.fuel - fuel_used, 0.0)
@@ -318,9 +345,12 @@ class StrategyEnv:
             stops=state.stops + box.astype(jnp.int32),
             dnf=dnf,
             scale=state.scale,
+            time_factor=state.time_factor,
+            fuel_factor=state.fuel_factor,
+            tire_factor=state.tire_factor,
         )
         if config.reward_mode == "race_time":
-            reward = -(lap_seconds - jnp.min(table.lap_time) * state.scale) / config.reward_scale_s
+            reward = -(lap_seconds - jnp.min(table.lap_time) * state.scale * state.time_factor) / config.reward_scale_s
         else:
             reward = paper_reward(action, fuel_at_entry, tire_at_entry, swapped=config.reward_mode == "paper_prose")
         terminated = dnf | (lap >= config.race_laps)
@@ -410,7 +440,8 @@ def dp_optimum(table: LapTable, config: StrategyConfig, fuel0=1.0, tire0=1.0) ->
     The lap model is deterministic and a stop always refills to (1, 1), so from a start (fuel0, tire0) the
     only reachable levels are those of the opening stint and of a fresh stint, each after j laps: those
     2 x N points are the exact bins (no discretisation error; nothing between them is ever visited).
-    Value V[k, origin, j] = least time for laps k..N-1; running dry costs dnf_penalty_s, as in the env.
+    Value V[k, origin, j] = least time for laps k..N-1; running dry (below config.fuel_margin's reserve) costs
+    dnf_penalty_s, as in the env.
     """
     n = config.race_laps
 
@@ -419,7 +450,7 @@ def dp_optimum(table: LapTable, config: StrategyConfig, fuel0=1.0, tire0=1.0) ->
             fuel, tire = levels
             lap_time, fuel_used, tire_used = table.lookup(fuel, tire)
             after = (fuel - fuel_used, jnp.maximum(tire - tire_used, 0.0))
-            return after, (lap_time, fuel >= fuel_used)
+            return after, (lap_time, fuel >= fuel_used * (1.0 + config.fuel_margin))
 
         _, (lap_time, feasible) = jax.lax.scan(
             lap, (jnp.asarray(fuel, jnp.float32), jnp.asarray(tire, jnp.float32)), None, length=n

@@ -85,6 +85,14 @@ def test_cli_refuses_to_overwrite_and_non_directory_out(tmp_path, capsys):
     assert cli.main(["train", "pit", "--out", str(not_a_dir)]) == 2
 
 
+def test_cli_fuel_margin_is_checked_and_belongs_to_the_lap_table_race(tmp_path, capsys):
+    assert cli.main(["train", "pit", "--preset", "fast", "--fuel-margin", "1.5", "--out", str(tmp_path)]) == 2
+    assert "--fuel-margin must be in [0, 1)" in capsys.readouterr().err
+    assert cli.main(["train", "pit", "--fuel-margin", "0.1", "--out", str(tmp_path)]) == 2
+    assert "--fuel-margin belongs to the lap-table race" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
 def test_cli_trains_exports_and_reports(tmp_path, capsys):
     code = cli.main(["train", "pit", "--preset", "fast", "--seeds", "2", "--out", str(tmp_path), "--json"])
     assert code == 0
@@ -101,6 +109,7 @@ def test_cli_trains_exports_and_reports(tmp_path, capsys):
     params, meta = export.load_params(tmp_path / "pit.npz", template=template)
     assert meta["network"]["hidden"] == list(config.hidden) and meta["seeds"] == 2
     assert meta["config"]["env"]["reward_mode"] == "race_time"
+    assert meta["config"]["env"]["fuel_margin"] == config.env.fuel_margin == 0.2  # the preset's reserve
     result = pit_train.evaluate(config, params, strategy.default_lap_table())
     assert float(result.t_total) == pytest.approx(min(report["learned_per_seed"]), rel=1e-6)
 
@@ -168,9 +177,9 @@ def test_fast_preset_reaches_dp_over_eight_seeds(reward):
     runner, _ = jax.jit(jax.vmap(pit_train.make_train(config)))(jax.random.split(jax.random.PRNGKey(7), 8))
     races = jax.jit(lambda p: pit_train.compare(config, p, table))(runner.train_state.params)
     learned = float(np.mean(races["learned"].t_total))
-    # Trained across track lengths (scale 0.5-1.7), judged on the unscaled table: mean of 8 seeds 1.1-1.2 % off
-    # the DP optimum (measured before and after the stratified minibatches; it was 1 % when trained at scale 1).
-    assert learned <= 1.015 * float(races["dp_optimal"].t_total)
+    # Trained across tracks (length 0.5-1.7x, rates 0.85-1.15x) with a reserve of 0.2 laps of fuel, judged on the
+    # unscaled table: all 8 seeds at the DP optimum after 300 updates (experiments/results/strategist_margin/).
+    assert learned <= 1.005 * float(races["dp_optimal"].t_total)
     assert learned <= float(races["best_threshold"].t_total) + 1e-3
 
 

@@ -269,3 +269,47 @@ def test_best_threshold_sits_inside_its_tie(table):
     assert all(same)  # its neighbours give the same plan: not at the edge of the tie
     results = jax.vmap(lambda t: S.rollout(S.threshold_policy(t), table, CONFIG).t_total)(thetas)
     assert float(best.t_total) == pytest.approx(float(results.min()), rel=1e-6)
+
+
+# ------------------------------------------------------------------------------------------ fuel reserve
+def test_fuel_margin_makes_a_lap_into_the_reserve_a_dnf(table):
+    config = dataclasses.replace(CONFIG, fuel_margin=0.3)
+    _, used, _ = (float(x) for x in table.lookup(jnp.asarray(0.2), jnp.asarray(0.9)))
+    enough, short = S.start_state(fuel=1.31 * used, tire=0.9), S.start_state(fuel=1.29 * used, tire=0.9)
+    assert not bool(drive(enough, S.STAY_OUT, table, config)[1].dnf)
+    assert bool(drive(short, S.STAY_OUT, table, config)[1].dnf)
+    assert not bool(drive(short, S.STAY_OUT, table, CONFIG)[1].dnf)  # without the reserve it makes the line
+    with pytest.raises(ValueError, match="fuel_margin"):
+        dataclasses.replace(CONFIG, fuel_margin=-0.1)
+
+
+@pytest.mark.parametrize("margin, stops", [(0.0, 2), (0.1, 2), (0.4, 3)])
+def test_dp_with_a_fuel_margin_matches_brute_force_and_keeps_the_reserve(margin, stops):
+    """This table burns 0.3 a lap and gets faster as the tank empties, so the fewest stops win: a stint lasts 3
+    laps (8 laps: 2 stops), and with a reserve of 0.4 laps only 2 (the third lap starts at 0.4 < 1.4 x 0.3)."""
+    table = linear_table(wear_cost=0.5)
+    config = dataclasses.replace(CONFIG, race_laps=8, fuel_margin=margin)
+    dp = S.dp_optimum(table, config)
+    assert float(dp.t_total) == pytest.approx(brute_force(table, config), rel=1e-6)
+    raced = S.plan_policy_result(dp.plan, table, config)
+    assert not bool(raced.dnf) and float(raced.t_total) == pytest.approx(float(dp.t_total), rel=1e-6)
+    assert int(dp.stops) == stops
+
+
+def test_rate_spread_draws_each_tracks_factors_and_the_strategist_reads_them(table):
+    config = dataclasses.replace(CONFIG, rate_spread=0.15, observe_rates=True)
+    env, params = S.StrategyEnv(config), S.StrategyParams(table)
+    states = jax.vmap(lambda k: env.reset(k, params)[1])(jax.random.split(jax.random.PRNGKey(2), 512))
+    factors = np.stack([np.asarray(states.time_factor), np.asarray(states.fuel_factor),
+                        np.asarray(states.tire_factor)])
+    assert np.all((factors >= 0.85) & (factors <= 1.15)) and np.all(factors.min(1) < 0.87)
+    assert np.all(factors.max(1) > 1.13)
+    assert abs(np.corrcoef(factors[1], factors[2])[0, 1]) < 0.15  # drawn independently
+    state = S.start_state(scale=1.2, factors=(0.9, 1.1, 0.95))
+    lap_time, used, worn = (float(x) for x in table.lookup(jnp.asarray(1.0), jnp.asarray(1.0)))
+    np.testing.assert_allclose(S.observe(state, table, config)[3:], [1.2 * 1.1 * used, 1.2 * 0.95 * worn], rtol=1e-5)
+    info = drive(state, S.STAY_OUT, table, config)[4]
+    assert float(info["lap_seconds"]) == pytest.approx(1.2 * 0.9 * lap_time, rel=1e-5)
+    assert np.all(np.asarray(S.StrategyEnv(CONFIG).reset(KEY, params)[1].fuel_factor) == 1.0)  # default: none
+    with pytest.raises(ValueError, match="rate_spread"):
+        dataclasses.replace(CONFIG, rate_spread=1.0)
