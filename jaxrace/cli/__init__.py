@@ -91,6 +91,9 @@ def _add_train(sub) -> None:
                      help="fast/paper: the fuel a plan keeps in reserve, in laps of fuel: a lap started with less "
                      "than (1 + margin) x its burn counts as running dry (default: 0.2 for the fast preset's race_time "
                      "reward, else 0)")
+    pit.add_argument("--tire-floor", type=float, default=None,
+                     help="fast/paper: the most worn set a lap may start on: a lap started on tyres below it counts "
+                     "as a crash (default: 0.25 for the fast preset's race_time reward, else 0)")
     pit.add_argument("--sc-rate", type=float, default=None,
                      help="stints: chance a safety car starts on each eligible green lap (default: the race's, "
                      "0.058)")

@@ -265,7 +265,7 @@ def _train_pit(args) -> dict:
     if not args.force and (npz_path.exists() or json_path.exists()):
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
     if args.preset in STINT_PRESETS:
-        for flag in ("table", "reward", "fuel_margin"):
+        for flag in ("table", "reward", "fuel_margin", "tire_floor"):
             if getattr(args, flag, None) is not None:
                 raise UsageError(f"--{flag.replace('_', '-')} belongs to the lap-table race (--preset fast or paper); "
                                  "the default race is the stint race (--preset stints)")
@@ -286,6 +286,10 @@ def _train_pit(args) -> dict:
         if not 0.0 <= args.fuel_margin < 1.0:
             raise UsageError(f"--fuel-margin must be in [0, 1) laps of fuel, got {args.fuel_margin}")
         config = dataclasses.replace(config, env=dataclasses.replace(config.env, fuel_margin=args.fuel_margin))
+    if getattr(args, "tire_floor", None) is not None:
+        if not 0.0 <= args.tire_floor < 1.0:
+            raise UsageError(f"--tire-floor must be in [0, 1), got {args.tire_floor}")
+        config = dataclasses.replace(config, env=dataclasses.replace(config.env, tire_floor=args.tire_floor))
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
                        figures=figures()).to_dict()

@@ -57,6 +57,9 @@ FUEL_MARGIN = 0.2
 # Beside its length, a track's fuel per lap ran 0.91-1.14x the table's, its wear 0.89-1.13x (anticorrelated) and
 # its lap time 0.91-1.08x (validation tracks 2000-2019, laps 2-6 of the learned driver with no stop).
 RATE_SPREAD = 0.15
+# Worn sets crashed in races where the table's laps on them all finished (validation 2017: lap 10 started on
+# 0.235 after no stop): no lap starts below a quarter of the tread, the table's last grid level before the cliff.
+TIRE_FLOOR = 0.25
 
 
 def pit_preset(name: str = "fast", reward_mode: str = "race_time", race_laps: int = 10) -> PitTrainConfig:
@@ -64,9 +67,9 @@ def pit_preset(name: str = "fast", reward_mode: str = "race_time", race_laps: in
     if name == "fast":
         if reward_mode == "race_time":  # trained across tracks (length and rates), reading its lap's fuel and wear
             env = dataclasses.replace(env, length_scale=TRACK_LENGTH_SCALE, rate_spread=RATE_SPREAD,
-                                      observe_rates=True, fuel_margin=FUEL_MARGIN)
-        # 300 updates: 8 of 8 seeds at the DP optimum of the packaged table, 7 of 8 on the long driver's, where no
-        # stop beats one by 1.7 % (150: 8 and 1; 60: 3 and 2; experiments/results/strategist_margin/)
+                                      observe_rates=True, fuel_margin=FUEL_MARGIN, tire_floor=TIRE_FLOOR)
+        # 300 updates: 8 of 8 seeds at the DP optimum of the packaged table, 7 of 8 on the long driver's, with the
+        # tyre floor and without (without, 150: 8 and 1; 60: 3 and 2; experiments/results/strategist_margin/)
         config = PitTrainConfig(env=env, num_updates=300 if reward_mode == "race_time" else 30)
         if reward_mode != "race_time":  # Eq. 5 rewards are O(100): the paper's discount keeps returns bounded
             config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, gamma=0.99))

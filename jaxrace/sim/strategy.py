@@ -13,6 +13,7 @@ Running dry: fuel at lap start below that lap's fuel use is a DNF. The step adds
 clock (so T_total of a DNF = time so far + penalty) and the episode terminates. With `fuel_margin` m > 0 a lap
 must start with (1 + m) times its fuel use, else it counts as running dry: a plan then keeps m of a lap's fuel in
 reserve at every line, against a track that burns more than the table says (the DP optimum plans the same rule).
+Likewise a lap started on tyres below `tire_floor` counts as a crash.
 """
 
 from __future__ import annotations
@@ -176,6 +177,9 @@ class StrategyConfig:
     # The reserve a plan keeps, in laps of fuel: a lap started with less than (1 + fuel_margin) x its fuel use
     # runs dry. A table is a mean over tracks and levels; a real track can burn a few per cent more a lap.
     fuel_margin: float = 0.0
+    # The most worn set a lap may start on: a lap started on tyres below it counts as a crash. A table's laps on
+    # worn sets can all finish where a race on one crashes (its cells hold a handful of tracks).
+    tire_floor: float = 0.0
 
     def __post_init__(self):
         if self.reward_mode not in REWARD_MODES:
@@ -190,6 +194,8 @@ class StrategyConfig:
             raise ValueError(f"rate_spread must be in [0, 1), got {self.rate_spread}")
         if not 0.0 <= self.fuel_margin < 1.0:
             raise ValueError(f"fuel_margin must be in [0, 1) laps of fuel, got {self.fuel_margin}")
+        if not 0.0 <= self.tire_floor < 1.0:
+            raise ValueError(f"tire_floor must be in [0, 1), got {self.tire_floor}")
 
     @property
     def obs_dim(self) -> int:
@@ -331,7 +337,7 @@ class StrategyEnv:
         del key  # the lap model is deterministic
         config, table = self.config, params.table
         lap_time, fuel_used, tire_used = lap_outcome(state, table)
-        dnf = state.fuel < fuel_used * (1.0 + config.fuel_margin)
+        dnf = (state.fuel < fuel_used * (1.0 + config.fuel_margin)) | (state.tire < config.tire_floor)
         box = (action == BOX) & ~dnf
         lap_seconds = jnp.where(dnf, config.dnf_penalty_s, lap_time + box * table.stop_cost)
         fuel_at_entry = jnp.maximum(state.fuel - fuel_used, 0.0)
@@ -440,8 +446,8 @@ def dp_optimum(table: LapTable, config: StrategyConfig, fuel0=1.0, tire0=1.0) ->
     The lap model is deterministic and a stop always refills to (1, 1), so from a start (fuel0, tire0) the
     only reachable levels are those of the opening stint and of a fresh stint, each after j laps: those
     2 x N points are the exact bins (no discretisation error; nothing between them is ever visited).
-    Value V[k, origin, j] = least time for laps k..N-1; running dry (below config.fuel_margin's reserve) costs
-    dnf_penalty_s, as in the env.
+    Value V[k, origin, j] = least time for laps k..N-1; running dry (below config.fuel_margin's reserve) or a lap
+    on tyres below config.tire_floor costs dnf_penalty_s, as in the env.
     """
     n = config.race_laps
 
@@ -450,7 +456,7 @@ def dp_optimum(table: LapTable, config: StrategyConfig, fuel0=1.0, tire0=1.0) ->
             fuel, tire = levels
             lap_time, fuel_used, tire_used = table.lookup(fuel, tire)
             after = (fuel - fuel_used, jnp.maximum(tire - tire_used, 0.0))
-            return after, (lap_time, fuel >= fuel_used * (1.0 + config.fuel_margin))
+            return after, (lap_time, (fuel >= fuel_used * (1.0 + config.fuel_margin)) & (tire >= config.tire_floor))
 
         _, (lap_time, feasible) = jax.lax.scan(
             lap, (jnp.asarray(fuel, jnp.float32), jnp.asarray(tire, jnp.float32)), None, length=n

@@ -110,6 +110,7 @@ def test_cli_trains_exports_and_reports(tmp_path, capsys):
     assert meta["network"]["hidden"] == list(config.hidden) and meta["seeds"] == 2
     assert meta["config"]["env"]["reward_mode"] == "race_time"
     assert meta["config"]["env"]["fuel_margin"] == config.env.fuel_margin == 0.2  # the preset's reserve
+    assert meta["config"]["env"]["tire_floor"] == config.env.tire_floor == 0.25
     result = pit_train.evaluate(config, params, strategy.default_lap_table())
     assert float(result.t_total) == pytest.approx(min(report["learned_per_seed"]), rel=1e-6)
 

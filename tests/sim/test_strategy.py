@@ -313,3 +313,21 @@ def test_rate_spread_draws_each_tracks_factors_and_the_strategist_reads_them(tab
     assert np.all(np.asarray(S.StrategyEnv(CONFIG).reset(KEY, params)[1].fuel_factor) == 1.0)  # default: none
     with pytest.raises(ValueError, match="rate_spread"):
         dataclasses.replace(CONFIG, rate_spread=1.0)
+
+
+def test_tire_floor_makes_a_lap_on_a_worn_set_a_dnf_and_the_dp_stops_before_it(table):
+    config = dataclasses.replace(CONFIG, tire_floor=0.3)
+    assert bool(drive(S.start_state(fuel=0.9, tire=0.29), S.STAY_OUT, table, config)[1].dnf)
+    assert not bool(drive(S.start_state(fuel=0.9, tire=0.31), S.STAY_OUT, table, config)[1].dnf)
+    # This table wears 0.2 a lap at almost no cost and burns 0.1: 8 laps need no stop, but with the floor a set
+    # lasts 4 laps (the fifth would start at 0.2 < 0.3), so one
+    lean = linear_table(wear_cost=0.1, fuel_use=0.1)
+    short = dataclasses.replace(CONFIG, race_laps=8)
+    for floor, stops in ((0.0, 0), (0.3, 1)):
+        floored = dataclasses.replace(short, tire_floor=floor)
+        dp = S.dp_optimum(lean, floored)
+        assert int(dp.stops) == stops
+        assert float(dp.t_total) == pytest.approx(brute_force(lean, floored), rel=1e-6)
+        assert not bool(S.plan_policy_result(dp.plan, lean, floored).dnf)
+    with pytest.raises(ValueError, match="tire_floor"):
+        dataclasses.replace(CONFIG, tire_floor=1.0)
