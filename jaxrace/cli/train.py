@@ -282,14 +282,12 @@ def _train_pit(args) -> dict:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
-    if getattr(args, "fuel_margin", None) is not None:
-        if not 0.0 <= args.fuel_margin < 1.0:
-            raise UsageError(f"--fuel-margin must be in [0, 1) laps of fuel, got {args.fuel_margin}")
-        config = dataclasses.replace(config, env=dataclasses.replace(config.env, fuel_margin=args.fuel_margin))
-    if getattr(args, "tire_floor", None) is not None:
-        if not 0.0 <= args.tire_floor < 1.0:
-            raise UsageError(f"--tire-floor must be in [0, 1), got {args.tire_floor}")
-        config = dataclasses.replace(config, env=dataclasses.replace(config.env, tire_floor=args.tire_floor))
+    for flag in ("fuel_margin", "tire_floor"):  # the lap-table race's reserve and floor, in [0, 1)
+        value = getattr(args, flag, None)
+        if value is not None:
+            if not 0.0 <= value < 1.0:
+                raise UsageError(f"--{flag.replace('_', '-')} must be in [0, 1), got {value}")
+            config = dataclasses.replace(config, env=dataclasses.replace(config.env, **{flag: value}))
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
                        figures=figures()).to_dict()

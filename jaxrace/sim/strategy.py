@@ -224,6 +224,12 @@ def lap_outcome(state: StrategyState, table: LapTable):
             tire_used * state.scale * state.tire_factor)
 
 
+def cannot_start(fuel, tire, fuel_used, config: StrategyConfig) -> jax.Array:
+    """Whether a lap started at these levels, burning fuel_used, ends the race: it runs dry (within the
+    config's fuel_margin) or starts on a set below its tire_floor. The env and the DP share this rule."""
+    return (fuel < fuel_used * (1.0 + config.fuel_margin)) | (tire < config.tire_floor)
+
+
 def scaled_table(table: LapTable, scale) -> LapTable:
     """The table of a track `scale` times as long: lap time, fuel and wear per lap scaled; the stop is not."""
     return table.replace(lap_time=table.lap_time * scale, fuel_used=table.fuel_used * scale,
@@ -337,7 +343,7 @@ class StrategyEnv:
         del key  # the lap model is deterministic
         config, table = self.config, params.table
         lap_time, fuel_used, tire_used = lap_outcome(state, table)
-        dnf = (state.fuel < fuel_used * (1.0 + config.fuel_margin)) | (state.tire < config.tire_floor)
+        dnf = cannot_start(state.fuel, state.tire, fuel_used, config)
         box = (action == BOX) & ~dnf
         lap_seconds = jnp.where(dnf, config.dnf_penalty_s, lap_time + box * table.stop_cost)
         fuel_at_entry = jnp.maximum(state.fuel - fuel_used, 0.0)
@@ -456,7 +462,7 @@ def dp_optimum(table: LapTable, config: StrategyConfig, fuel0=1.0, tire0=1.0) ->
             fuel, tire = levels
             lap_time, fuel_used, tire_used = table.lookup(fuel, tire)
             after = (fuel - fuel_used, jnp.maximum(tire - tire_used, 0.0))
-            return after, (lap_time, (fuel >= fuel_used * (1.0 + config.fuel_margin)) & (tire >= config.tire_floor))
+            return after, (lap_time, ~cannot_start(fuel, tire, fuel_used, config))
 
         _, (lap_time, feasible) = jax.lax.scan(
             lap, (jnp.asarray(fuel, jnp.float32), jnp.asarray(tire, jnp.float32)), None, length=n
