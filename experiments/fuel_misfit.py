@@ -99,7 +99,6 @@ def main():
             print(f"    fuel_margin {margin:.2f}: covers {np.mean(ratio <= 1 + margin):6.1%} of these laps, "
                   f"{np.mean(worst <= 1 + margin):6.1%} of races")
 
-
     factors = np.concatenate(factors)
     print(f"each track's factors beside its length ({len(factors)} tracks, laps 2-6 without a stop):")
     for seed, scale, fuel, wear, lap in factors:

@@ -282,12 +282,13 @@ def _train_pit(args) -> dict:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
-    for flag in ("fuel_margin", "tire_floor"):  # the lap-table race's reserve and floor, in [0, 1)
+    for flag in ("fuel_margin", "tire_floor"):  # the lap-table race's reserve and floor; StrategyConfig checks them
         value = getattr(args, flag, None)
         if value is not None:
-            if not 0.0 <= value < 1.0:
-                raise UsageError(f"--{flag.replace('_', '-')} must be in [0, 1), got {value}")
-            config = dataclasses.replace(config, env=dataclasses.replace(config.env, **{flag: value}))
+            try:
+                config = dataclasses.replace(config, env=dataclasses.replace(config.env, **{flag: value}))
+            except ValueError as err:
+                raise UsageError(f"--{flag.replace('_', '-')}: {err}") from None
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
                        figures=figures()).to_dict()

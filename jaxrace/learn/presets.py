@@ -68,8 +68,8 @@ def pit_preset(name: str = "fast", reward_mode: str = "race_time", race_laps: in
         if reward_mode == "race_time":  # trained across tracks (length and rates), reading its lap's fuel and wear
             env = dataclasses.replace(env, length_scale=TRACK_LENGTH_SCALE, rate_spread=RATE_SPREAD,
                                       observe_rates=True, fuel_margin=FUEL_MARGIN, tire_floor=TIRE_FLOOR)
-        # 300 updates: 8 of 8 seeds at the DP optimum of the packaged table, 7 of 8 on the long driver's, with the
-        # tyre floor and without (without, 150: 8 and 1; 60: 3 and 2; experiments/results/strategist_margin/)
+        # 300 updates: the spread of tracks needs more than 60 to bring every seed to the DP optimum
+        # (experiments/results/strategist_margin/)
         config = PitTrainConfig(env=env, num_updates=300 if reward_mode == "race_time" else 30)
         if reward_mode != "race_time":  # Eq. 5 rewards are O(100): the paper's discount keeps returns bounded
             config = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, gamma=0.99))

@@ -349,17 +349,13 @@ class StrategyEnv:
         fuel_at_entry = jnp.maximum(state.fuel - fuel_used, 0.0)
         tire_at_entry = jnp.maximum(state.tire - tire_used, 0.0)
         lap = state.lap + 1
-        next_state = StrategyState(
+        next_state = state.replace(  # the track's scale and factors carry over
             lap=lap,
             fuel=jnp.where(box, 1.0, fuel_at_entry),
             tire=jnp.where(box, 1.0, tire_at_entry),
             race_time=state.race_time + lap_seconds,
             stops=state.stops + box.astype(jnp.int32),
             dnf=dnf,
-            scale=state.scale,
-            time_factor=state.time_factor,
-            fuel_factor=state.fuel_factor,
-            tire_factor=state.tire_factor,
         )
         if config.reward_mode == "race_time":
             reward = -(lap_seconds - jnp.min(table.lap_time) * state.scale * state.time_factor) / config.reward_scale_s
