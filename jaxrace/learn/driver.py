@@ -23,10 +23,12 @@ current done; truncated episodes bootstrap from the critic's value of their real
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 from flax.training.train_state import TrainState
@@ -268,12 +270,35 @@ class ExpertTeacher:
                 offsets = reference.limit_lines(track, env_params, margin=self.margin)[1]["min_time"]
             return expert.racing_line(track, env_params, offsets, brake_scale=self.brake_scale, sight=self.sight)
 
-        return jax.jit(lambda tracks: jax.lax.map(line, tracks, batch_size=LINE_BATCH))(env_params.tracks)
+        # Minutes for a 256-track pool: a run's later phases (joint, the stint fine-tune) label on the same pool
+        # with the same car, so the lines are solved once per process (a pure function of what the key holds).
+        used = (env_params.car, env_params.resources.fuel_mass) if self.line == "min_curvature" else \
+            (env_params.car, env_params.resources, env_params.race)  # what the line and its profile read
+        key = _fingerprint((self.line, self.margin, self.brake_scale, self.sight), (env_params.tracks, used))
+        if key not in _SOLVED_LINES:
+            if len(_SOLVED_LINES) >= 4:
+                _SOLVED_LINES.pop(next(iter(_SOLVED_LINES)))
+            _SOLVED_LINES[key] = jax.jit(lambda tracks: jax.lax.map(line, tracks, batch_size=LINE_BATCH))(
+                env_params.tracks)
+        return _SOLVED_LINES[key]
 
     def label(self, state, env_params, profiles):
         """The env action (4,) the expert takes in one env's state (steer, throttle and brake are the labels)."""
         profile = jax.tree_util.tree_map(lambda x: x[state.track_id], profiles)
         return expert.expert_action(state, env_params, profile, pace=self.pace, pedal_band=self.pedal_band)[0]
+
+
+_SOLVED_LINES: dict = {}  # ExpertTeacher.prepare's racing lines by _fingerprint (the last few pools)
+
+
+def _fingerprint(settings: tuple, arrays) -> str:
+    """A digest of settings and of every array leaf of `arrays` (dtype, shape and bytes)."""
+    digest = hashlib.sha256(repr(settings).encode())
+    for leaf in jax.tree_util.tree_leaves(arrays):
+        leaf = np.asarray(leaf)
+        digest.update(f"{leaf.dtype}{leaf.shape}".encode())
+        digest.update(np.ascontiguousarray(leaf).tobytes())
+    return digest.hexdigest()
 
 
 class DriverTrainer:

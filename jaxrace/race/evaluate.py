@@ -70,13 +70,20 @@ def path_point(state, action, next_state):
     return jnp.stack([state.car.x[0], state.car.y[0], state.car.speed[0]])
 
 
+DRIVE_CHUNK = 64  # decisions between checks of whether every race of a batch is over (None: never, one scan)
+
+
 def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, decisions: int, box=None,
           safety_car=None, record=path_point):
     """Car 0 races `laps` laps from the grid under `act(state, obs, carry, box) -> (action, carry)`, a decision
-    every `repeat` physics steps. safety_car: (first lap, lap after the last), 0-based, of a safety car out in
-    this race (None: none). record(state, action, next state) -> (k,): what the path keeps of each decision.
-    Returns (final state, lap times (laps,), path (decisions, k): by default x, y, speed at each decision; NaN
-    once the race is over)."""
+    every `repeat` physics steps, for at most `decisions` decisions. safety_car: (first lap, lap after the last),
+    0-based, of a safety car out in this race (None: none). record(state, action, next state) -> (k,): what the
+    path keeps of each decision. Returns (final state, lap times (laps,), path (decisions, k): by default x, y,
+    speed at each decision; NaN once the race is over).
+
+    The decisions run in chunks of DRIVE_CHUNK until the race is over (vmapped: every race of the batch), not
+    for the whole allowance: the allowance is generous (a few times a clean race), and a finished race would
+    spend the rest of it frozen. The result is the same as running all `decisions`."""
     stepper = ActionRepeat(env, repeat)
     params = params.replace(race=params.race.replace(num_laps=laps))
     _, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
@@ -87,21 +94,36 @@ def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, de
     obs = env.observe(state, params)
 
     def decide(c, _):
-        state, obs, carry, done, lap_times = c
+        state, obs, carry, done, lap_times, t = c
+        over = done | (t >= decisions)  # a finished race, or one out of decisions, stays as it is
         env_action, carry = act(state, obs, carry, 0.0 if box is None else box)
         obs2, state2, _, done2, _ = stepper.step(jax.random.PRNGKey(0), state, env_action, params)
-        point = jnp.where(done, jnp.nan, record(state, env_action, state2))
-        # a finished race stays finished: freeze the state once done
-        state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, state2)
-        obs = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), obs, obs2)
+        point = jnp.where(over, jnp.nan, record(state, env_action, state2))
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(over, a, b), state, state2)
+        obs = jax.tree_util.tree_map(lambda a, b: jnp.where(over, a, b), obs, obs2)
         k = state.race.laps_done[0]
         new_lap = (k > 0) & (lap_times[jnp.maximum(k - 1, 0)] == 0.0)
         lap_times = jnp.where(new_lap & (jnp.arange(laps) == k - 1), state.race.last_lap_time[0], lap_times)
-        return (state, obs, carry, done | jnp.all(done2), lap_times), point
+        return (state, obs, carry, over | jnp.all(done2), lap_times, t + 1), point
 
-    init = (state, obs, carry, jnp.zeros((), bool), jnp.zeros((laps,)))
-    (state, _, _, _, lap_times), path = jax.lax.scan(decide, init, None, decisions)
-    return state, lap_times, path
+    init = (state, obs, carry, jnp.zeros((), bool), jnp.zeros((laps,)), jnp.zeros((), jnp.int32))
+    size = decisions if DRIVE_CHUNK is None else min(DRIVE_CHUNK, decisions)
+    chunks = -(-decisions // size)
+    point = jax.eval_shape(lambda c: decide(c, None)[1], init)
+    path0 = jnp.full((chunks * size,) + point.shape, jnp.nan, point.dtype)
+
+    def chunk(c):
+        i, inner, path = c
+        inner, points = jax.lax.scan(decide, inner, None, size)
+        return i + 1, inner, jax.lax.dynamic_update_slice_in_dim(path, points, i * size, axis=0)
+
+    def running(c):
+        i, inner, _ = c
+        return (i < chunks) & ~inner[3]
+
+    _, (state, _, _, _, lap_times, _), path = jax.lax.while_loop(running, chunk, (jnp.zeros((), jnp.int32), init,
+                                                                                   path0))
+    return state, lap_times, path[:decisions]
 
 
 def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *, laps: int, action_repeat: int,

@@ -169,6 +169,10 @@ def test_teacher_on_a_racing_line_labels_a_pool():
     _, state = env.reset(jax.random.PRNGKey(1), pool)
     action = teacher.label(state, pool, lines)
     assert action.shape == (4,) and bool(jnp.all(jnp.isfinite(action)))
+    # solved once per pool and car: another teacher of the same line reuses them, another margin does not
+    assert ExpertTeacher(line="min_curvature", pace=0.9).prepare(pool) is lines
+    wider = ExpertTeacher(line="min_curvature", margin=3.0).prepare(pool)
+    assert wider is not lines and float(jnp.max(jnp.abs(wider.offsets))) < float(jnp.max(jnp.abs(lines.offsets)))
     with pytest.raises(ConfigError, match="teacher line"):
         ExpertTeacher(line="apex")
 

@@ -85,3 +85,27 @@ def test_a_lap_table_starts_where_a_run_up_fails():
     grid = jax.jit(lambda t: calibrate.out_lap_then_flying_lap(env, params, t, 1.0, 1.0))(track)
     assert not bool(run_up["completed"])
     assert bool(grid["completed"]) and np.isfinite(float(grid["lap_time"]))
+
+
+def test_a_race_stopped_when_it_is_over_is_the_race_run_for_the_whole_allowance(monkeypatch):
+    # drive runs chunks until every race of the batch is over; without chunks (DRIVE_CHUNK None) it runs every
+    # decision of the allowance in one scan: both give the same laps, path and final state, also for a race the
+    # allowance cuts off (the second: too few decisions for its 2 laps)
+    pool = tracks.generate_pool(jax.random.PRNGKey(42), 2, ENV.config.track)
+
+    def race(decisions):
+        def one(track):
+            act, carry = calibrate.expert_policy(PARAMS, expert.speed_profile(track, PARAMS))
+            state, lap_times, path = evaluate.drive(ENV, act, carry, PARAMS, track, laps=2, repeat=1,
+                                                    decisions=decisions)
+            return state.race.progress, state.race.race_time, lap_times, path
+
+        return jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(one))(pool))
+
+    chunked, cut = race(8000), race(1500)
+    monkeypatch.setattr(evaluate, "DRIVE_CHUNK", None)
+    whole, whole_cut = race(8000), race(1500)
+    assert np.all(chunked[2] > 0) and np.all(cut[2][:, 1] == 0)  # every race finished / was cut off
+    assert np.isnan(chunked[3][:, -1]).all()  # the path is NaN once the race is over
+    for a, b in zip(chunked + cut, whole + whole_cut):
+        np.testing.assert_array_equal(a, b)
