@@ -274,12 +274,14 @@ class ExpertTeacher:
         # with the same car, so the lines are solved once per process (a pure function of what the key holds).
         used = (env_params.car, env_params.resources.fuel_mass) if self.line == "min_curvature" else \
             (env_params.car, env_params.resources, env_params.race)  # what the line and its profile read
+        solve = jax.jit(lambda tracks: jax.lax.map(line, tracks, batch_size=LINE_BATCH))
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((env_params.tracks, used))):
+            return solve(env_params.tracks)  # inside a trace: no values to key on
         key = _fingerprint((self.line, self.margin, self.brake_scale, self.sight), (env_params.tracks, used))
         if key not in _SOLVED_LINES:
             if len(_SOLVED_LINES) >= 4:
                 _SOLVED_LINES.pop(next(iter(_SOLVED_LINES)))
-            _SOLVED_LINES[key] = jax.jit(lambda tracks: jax.lax.map(line, tracks, batch_size=LINE_BATCH))(
-                env_params.tracks)
+            _SOLVED_LINES[key] = solve(env_params.tracks)
         return _SOLVED_LINES[key]
 
     def label(self, state, env_params, profiles):
