@@ -77,13 +77,13 @@ def _programs(config, steps_per_frame: int, autopilot):
     import jax
     import jax.numpy as jnp
 
-    from jaxrace.race.evaluate import held_out_track
+    from jaxrace.race.evaluate import raced_track
     from jaxrace.sim.env import RaceEnv
 
     env = RaceEnv(config)
 
     def make_track(seed):
-        return held_out_track(seed, config.track)
+        return raced_track(int(seed), config.track)  # the track the reports race for this seed, to the last bit
 
     def reset(track, params):
         obs, state = env.reset_on_track(jax.random.PRNGKey(0), track, params)
@@ -123,7 +123,7 @@ def _programs(config, steps_per_frame: int, autopilot):
         # the frames inside the scan are dead code (XLA drops them): render the last state only
         return state, env.render(state, params)[0], steps
 
-    return jax.jit(make_track), jax.jit(reset), jax.jit(advance)
+    return make_track, jax.jit(reset), jax.jit(advance)
 
 
 # ---------------------------------------------------------------------------------------------------------

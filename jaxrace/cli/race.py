@@ -94,13 +94,13 @@ def write_driver_files(out: Path, summary: dict, report, track_cfg, seed: int) -
     import jax
 
     from jaxrace.io.files import atomic_write_text
-    from jaxrace.race.evaluate import held_out_track
+    from jaxrace.race.evaluate import raced_track
     from jaxrace.sim import render
     from jaxrace.viz.plots import write_track_map
 
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "race.json", json.dumps(summary, indent=2) + "\n")
-    track = held_out_track(seed, track_cfg)
+    track = raced_track(seed, track_cfg)
     view = render.RenderConfig()
     texture = jax.jit(render.build_texture, static_argnums=(1, 2))(track, track_cfg, view)
     first = jax.tree_util.tree_map(lambda x: x[0], report)

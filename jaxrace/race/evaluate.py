@@ -1,27 +1,30 @@
 """Race a trained driver on tracks it never saw, and compare its laps with the physical limit.
 
-Pure functions (jit + vmap over tracks); the `jaxrace race` face prints and writes. A race starts from the
-grid, full and fresh, and runs `laps` laps or until the car crashes, stalls or hits the decision limit. The
-policy drives its mode (no exploration noise). Lap times are simulated seconds. The limit is the
-forward-backward profile on the minimum-curvature line (jaxrace.sim.reference), a flying lap; the driver's mean
-is therefore taken over its flying laps (every lap after the first) when it completed two or more. Beside it:
-the minimum-lap-time line's limit, and the scripted expert (pure pursuit on the centreline at its full pace, the
-race report's expert driver) raced on the same tracks from the same grid.
+Pure functions (jit + vmap over tracks, raced in fixed blocks: jaxrace.race.blocks); the `jaxrace race` face
+prints and writes. A race starts from the grid, full and fresh, and runs `laps` laps or until the car crashes,
+stalls or hits the decision limit. The policy drives its mode (no exploration noise). Lap times are simulated
+seconds. The limit is the forward-backward profile on the minimum-curvature line (jaxrace.sim.reference), a
+flying lap; the driver's mean is therefore taken over its flying laps (every lap after the first) when it
+completed two or more. Beside it: the minimum-lap-time line's limit, and the scripted expert (pure pursuit on
+the centreline at its full pace, the race report's expert driver) raced on the same tracks from the same grid.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxrace.errors import ConfigError
 from jaxrace.learn.artifacts import driver_actor, load_driver, saved_camera, saved_track_config
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
+from jaxrace.race.blocks import in_blocks
 from jaxrace.sim import calibrate, expert, reference, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import EnvConfig, RaceEnv
@@ -45,10 +48,32 @@ class RaceReport:
     line: jax.Array  # (R, N, 2) the min-curvature line's points
 
 
+def _race_program(one):
+    """one(track or race, driver params) vmapped over its first argument and jitted: in_blocks' program."""
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+
+
 def held_out_track(seed, cfg: tracks.TrackConfig) -> tracks.Track:
-    """The evaluation track of a seed: generate(PRNGKey(seed)). Training pools draw from split keys, so no
-    pool track is one of these."""
+    """The evaluation track of a seed: generate(PRNGKey(seed)), traceable. Training pools draw from split keys,
+    so no pool track is one of these. Under vmap its last bits depend on the batch (the centreline's FFT
+    smoothing): the tracks a report races come from held_out_tracks."""
     return tracks.generate(jax.random.PRNGKey(seed), cfg)
+
+
+@functools.lru_cache(maxsize=8)
+def _track_program(cfg: tracks.TrackConfig):
+    return jax.jit(jax.vmap(lambda s: held_out_track(s, cfg)))
+
+
+def held_out_tracks(seeds, cfg: tracks.TrackConfig) -> tracks.Track:
+    """The held-out tracks of `seeds` (a leading axis of len(seeds)), generated in fixed blocks (in_blocks): a
+    seed's track is the same to the last bit in every report, alone or among others."""
+    return jax.tree_util.tree_map(jnp.asarray, in_blocks(_track_program(cfg), np.asarray(list(seeds), np.int32)))
+
+
+def raced_track(seed: int, cfg: tracks.TrackConfig) -> tracks.Track:
+    """The held-out track of one seed, as every report races it (held_out_tracks)."""
+    return jax.tree_util.tree_map(lambda x: x[0], held_out_tracks([seed], cfg))
 
 
 def driver_policy(actor: DriverActor, actor_params):
@@ -126,44 +151,77 @@ def drive(env: RaceEnv, act, carry, params, track, *, laps: int, repeat: int, de
     return state, lap_times, path[:decisions]
 
 
-def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *, laps: int, action_repeat: int,
-                max_decisions: int, box=None, expert_env: RaceEnv | None = None):
+@struct.dataclass
+class DrivenRace:
+    """A driver's race and the scripted expert's on one track, before the limits are timed from it."""
+
+    laps_done: jax.Array  # laps completed by car 0
+    distance: jax.Array  # m of progress from the start line
+    lap_times: jax.Array  # (laps,) s; 0 where the lap was not completed
+    race_time: jax.Array  # s on the race clock when the race ended
+    crashed: jax.Array
+    finished: jax.Array
+    fuel: jax.Array  # at the end of the race
+    tire: jax.Array
+    path: jax.Array  # (T, 3) x, y, speed at each decision; NaN after the race
+    expert_lap_times: jax.Array  # (laps,)
+    expert_path: jax.Array  # (T', 2)
+
+
+def drive_with_expert(env: RaceEnv, actor: DriverActor, actor_params, params, track, *, laps: int,
+                      action_repeat: int, max_decisions: int, box=None,
+                      expert_env: RaceEnv | None = None) -> DrivenRace:
     """One race of car 0 on `track` under the greedy pixel policy, and one of the scripted expert on the same
-    track (in `expert_env`, an env without frames; default: `env`'s config without them). Returns a RaceReport
-    for this track."""
+    track (in `expert_env`, an env without frames; default: `env`'s config without them)."""
     act, carry = driver_policy(actor, actor_params)
     state, lap_times, path = drive(env, act, carry, params, track, laps=laps, repeat=action_repeat,
                                    decisions=max_decisions, box=box)
     expert_laps, expert_path = race_expert(env, params, track, laps=laps, decisions=max_decisions * action_repeat,
                                            expert_env=expert_env)
     race = state.race
+    return DrivenRace(laps_done=race.laps_done[0], distance=race.progress[0], lap_times=lap_times,
+                      race_time=race.race_time[0], crashed=race.crashed[0], finished=race.finished[0],
+                      fuel=state.res.fuel[0], tire=state.res.tire[0], path=path,
+                      expert_lap_times=expert_laps, expert_path=expert_path[::action_repeat, :2])
+
+
+def with_limits(env: RaceEnv, params, track, driven: DrivenRace) -> RaceReport:
+    """The RaceReport of a DrivenRace: its limit lines on `track` timed at the fuel and tyre of its laps."""
     # The limit is timed at the mean fuel and tyre levels of the laps it is compared with (summarise: the flying
     # laps 2..n, or the first lap when there is no flying lap). Levels are not recorded per lap here, so they are
     # taken to fall in proportion to distance, from full and fresh at the start to the final state's levels (no
     # pit stop is asked for unless `box` is given; with one, this estimate is off).
-    n = race.laps_done[0]
+    n = driven.laps_done
     middle = jnp.where(n >= 2, 0.5 * (1 + n), 0.5) * track.length  # m from the line to the laps' middle
-    used = jnp.clip(middle / jnp.maximum(race.progress[0], 1e-6), 0.0, 1.0)
-    fuel = 1.0 - (1.0 - state.res.fuel[0]) * used
-    tire = 1.0 - (1.0 - state.res.tire[0]) * used
+    used = jnp.clip(middle / jnp.maximum(driven.distance, 1e-6), 0.0, 1.0)
+    fuel = 1.0 - (1.0 - driven.fuel) * used
+    tire = 1.0 - (1.0 - driven.tire) * used
     limits, offsets = reference.limit_lines(track, params, fuel=fuel, tire=tire,
                                             resource_mode=env.config.resource_mode,
                                             compound=params.resources.start_compound)
     return RaceReport(
-        laps_done=race.laps_done[0],
-        distance=race.progress[0],
-        lap_times=lap_times,
-        race_time=race.race_time[0],
-        crashed=race.crashed[0],
-        finished=race.finished[0],
+        laps_done=driven.laps_done,
+        distance=driven.distance,
+        lap_times=driven.lap_times,
+        race_time=driven.race_time,
+        crashed=driven.crashed,
+        finished=driven.finished,
         limit_lap_time=limits["min_curvature"],
         centreline_limit_lap_time=limits["centreline"],
         min_time_limit_lap_time=limits["min_time"],
-        expert_lap_times=expert_laps,
-        path=path,
-        expert_path=expert_path[::action_repeat, :2],
+        expert_lap_times=driven.expert_lap_times,
+        path=driven.path,
+        expert_path=driven.expert_path,
         line=reference.line_xy(track, offsets["min_curvature"]),
     )
+
+
+def race_driver(env: RaceEnv, actor: DriverActor, actor_params, params, track, *, laps: int, action_repeat: int,
+                max_decisions: int, box=None, expert_env: RaceEnv | None = None) -> RaceReport:
+    """drive_with_expert and its limits (with_limits): the RaceReport of one track."""
+    driven = drive_with_expert(env, actor, actor_params, params, track, laps=laps, action_repeat=action_repeat,
+                               max_decisions=max_decisions, box=box, expert_env=expert_env)
+    return with_limits(env, params, track, driven)
 
 
 def race_expert(env: RaceEnv, params, track, *, laps: int, decisions: int, expert_env: RaceEnv | None = None,
@@ -186,7 +244,6 @@ def delta_check(stem, seeds: list[int], laps: int = 3, sc_lap: int = 1) -> dict:
     delta applies from sim.race.DELTA_GRACE m into it): the seconds it drove above the delta, and its laps
     under and after the safety car beside the scripted expert's on the same tracks (which keeps to the delta
     by construction). Lap times are from the line; the grid lap is lap 0."""
-    import numpy as np
 
     if not 0 <= sc_lap < laps:
         raise ConfigError(f"the safety car's lap must be one of the race's 0..{laps - 1}, got {sc_lap}")
@@ -198,8 +255,7 @@ def delta_check(stem, seeds: list[int], laps: int = 3, sc_lap: int = 1) -> dict:
     max_decisions = int(laps * 3 * 60.0 / (env_params.race.dt * repeat))
     window = (sc_lap, sc_lap + 1)
 
-    def one(actor_params, seed):
-        track = held_out_track(seed, track_cfg)
+    def one(track, actor_params):
         act, carry = driver_policy(actor, actor_params)
         state, lap_times, _ = drive(env, act, carry, env_params, track, laps=laps, repeat=repeat,
                                     decisions=max_decisions, safety_car=window)
@@ -207,8 +263,8 @@ def delta_check(stem, seeds: list[int], laps: int = 3, sc_lap: int = 1) -> dict:
                                      safety_car=window)
         return lap_times, state.race.sc_violation_s[0], state.race.crashed[0], expert_laps
 
-    lap_times, violation, crashed, expert_laps = (np.asarray(x) for x in jax.device_get(
-        jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds))))
+    lap_times, violation, crashed, expert_laps = in_blocks(_race_program(one), held_out_tracks(seeds, track_cfg),
+                                                           params)
     done = lap_times[:, sc_lap] > 0
 
     def mean(x, mask):
@@ -240,10 +296,12 @@ def make_lap_check(meta: dict, seeds, laps: int = 3, lap_allowance_s: float = 90
     params = env.default_params()
     repeat = meta["env"]["action_repeat"]
     decisions = int(laps * lap_allowance_s / (params.race.dt * repeat))
-    pool = jax.jit(jax.vmap(lambda s: held_out_track(s, track_cfg)))(jnp.asarray(list(seeds)))
+    pool = held_out_tracks(seeds, track_cfg)
     expert_laps = jax.jit(jax.vmap(lambda t: race_expert(env, params, t, laps=laps, decisions=decisions * repeat)[0]))
     _, expert_means = _flying_means(np.asarray(expert_laps(pool)))
 
+    # one batch of all the seeds, not in_blocks: a curve is compared only with itself, on the same seeds, and
+    # padding ten validation tracks to a block would double what each point costs the training
     def one(actor_params, track):
         act, carry = driver_policy(actor, actor_params)
         state, lap_times, _ = drive(env, act, carry, params, track, laps=laps, repeat=repeat, decisions=decisions)
@@ -261,7 +319,7 @@ def make_lap_check(meta: dict, seeds, laps: int = 3, lap_allowance_s: float = 90
     return check
 
 
-def crash_census(stem, seeds, laps: int = 3, batch: int = 50) -> dict:
+def crash_census(stem, seeds, laps: int = 3) -> dict:
     """A driver export raced alone on many tracks (`held_out_track` of each seed), as a race starts (the grid,
     full, fresh mediums), greedy, `laps` laps; no expert and no limit lines, so a few hundred tracks take about
     a minute. Crashes are rare events (a few in a hundred races): twenty races cannot tell two drivers apart.
@@ -276,17 +334,14 @@ def crash_census(stem, seeds, laps: int = 3, batch: int = 50) -> dict:
     repeat = meta["env"]["action_repeat"]
     decisions = int(laps * 96.0 / (env_params.race.dt * repeat))  # 96 s a lap: no clean lap is cut off
 
-    def one(actor_params, seed):
-        track = held_out_track(seed, track_cfg)
+    def one(track, actor_params):
         act, carry = driver_policy(actor, actor_params)
         state, lap_times, _ = drive(env, act, carry, env_params, track, laps=laps, repeat=repeat,
                                     decisions=decisions)
         return state.race.crashed[0], state.race.laps_done[0], lap_times
 
-    race = jax.jit(jax.vmap(one, in_axes=(None, 0)))
     seeds = list(seeds)
-    parts = [jax.device_get(race(params, jnp.asarray(seeds[i:i + batch]))) for i in range(0, len(seeds), batch)]
-    crashed, laps_done, lap_times = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    crashed, laps_done, lap_times = in_blocks(_race_program(one), held_out_tracks(seeds, track_cfg), params)
     finished = np.all(lap_times > 0, axis=1)
     flying = lap_times[:, 1:] if laps > 1 else lap_times
     return {"races": len(seeds), "crashed": int(crashed.sum()),
@@ -376,14 +431,19 @@ def race_export_report(stem, seeds: list[int], laps: int = 3, compound: str = "m
     # generous: 3x the limit-pace decisions for the race, so a slow but clean driver is not cut off
     max_decisions = int(laps * 3 * 60.0 / (env_params.race.dt * repeat))
 
-    def one(actor_params, seed):
-        track = held_out_track(seed, track_cfg)
-        return race_driver(env, actor, actor_params, env_params, track, laps=laps, action_repeat=repeat,
-                           max_decisions=max_decisions)
+    def one(track, actor_params):
+        return drive_with_expert(env, actor, actor_params, env_params, track, laps=laps, action_repeat=repeat,
+                                 max_decisions=max_decisions)
+
+    def limits(track, driven):
+        return with_limits(env, env_params, track, driven)
 
     # params as an argument, not a closure: no 6 MB constants in the program, and one compiled program (and
-    # persistent-cache entry) serves every driver of the same architecture
-    report = jax.device_get(jax.jit(jax.vmap(one, in_axes=(None, 0)))(params, jnp.asarray(seeds)))
+    # persistent-cache entry) serves every driver of the same architecture. The races go in blocks (a track's
+    # race is the same alone and among others); the limit lines are exact solves, the same in any batch.
+    pool = held_out_tracks(seeds, track_cfg)
+    driven = in_blocks(_race_program(one), pool, params)
+    report = jax.device_get(jax.jit(jax.vmap(limits))(pool, driven))
     summary = summarise(report, laps) | {"seeds": [seeds[0], seeds[-1]] if len(seeds) > 1 else seeds,
                                          "driver": str(stem) + ".npz", "compound": compound}
     return summary, report, track_cfg

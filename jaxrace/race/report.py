@@ -20,6 +20,7 @@ import numpy as np
 from jaxrace.learn.artifacts import load_driver, saved_camera, saved_track_config
 from jaxrace.learn.networks import PitMLP
 from jaxrace.race import evaluate, hierarchy
+from jaxrace.race.blocks import by_track_and_entry, in_blocks, track_by_entry
 from jaxrace.race.hierarchy import PitStrategy
 from jaxrace.sim import render, strategy
 from jaxrace.sim.env import EnvConfig, RaceEnv
@@ -117,7 +118,8 @@ def kind_env(kind: str, pool, track_cfg, mode: str, driver_env: dict | None, **r
 
 
 def held_out_pool(seeds, track_cfg):
-    return jax.jit(jax.vmap(lambda s: evaluate.held_out_track(s, track_cfg)))(jnp.asarray(seeds))
+    """The held-out tracks of `seeds`, as every report races them (evaluate.held_out_tracks)."""
+    return evaluate.held_out_tracks(seeds, track_cfg)
 
 
 def max_decisions_for(laps: int, table: strategy.LapTable, dt: float, repeat: int) -> int:
@@ -128,11 +130,13 @@ def max_decisions_for(laps: int, table: strategy.LapTable, dt: float, repeat: in
 def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int, actor=None, actor_params=None,
                  driver_env: dict | None = None, pit_net: PitMLP | None = None, pit_params=None,
                  pit_obs_dim: int = 3, driver_table: strategy.LapTable, expert_table: strategy.LapTable,
-                 table_length_m: float | None = None, sc_rate: float = 0.0) -> dict:
+                 table_length_m: float | None = None, sc_rate: float = 0.0, on_block=None) -> dict:
     """RaceLogs (numpy, leading axes (tracks, entries, ...)) for each driver kind: {"learned": ..., "expert": ...},
     entries in the order given within each kind. table_length_m: the mean lap length the driver's table was
     measured on (for per_track entries). sc_rate: the chance of a safety car on each lap it may start on
-    (sim.race.RaceParams); a track's draw comes from its seed, so every entry on it meets the same one."""
+    (sim.race.RaceParams); a track's draw comes from its seed, so every entry on it meets the same one.
+    The races run in blocks (race.blocks): a race's log is the same whatever else the report races.
+    on_block(done, total) after each block of each driver kind."""
     pool = held_out_pool(seeds, track_cfg)
     ids = jnp.arange(len(seeds))
     keys = sc_keys(seeds)
@@ -140,10 +144,10 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
         raise ValueError("a per-track DP entry needs the table's lap length (table_length_m)")
     config = strategy.StrategyConfig(race_laps=laps)
 
-    @jax.jit
     def track_plans(table):
-        scales = pool.length / table_length_m
-        return jax.vmap(lambda k: strategy.dp_optimum(strategy.scaled_table(table, k), config).plan)(scales)
+        plan = jax.jit(jax.vmap(lambda k, t: strategy.dp_optimum(strategy.scaled_table(t, k), config).plan,
+                                in_axes=(0, None)))
+        return jnp.asarray(in_blocks(plan, np.asarray(pool.length) / table_length_m, table))
     out = {}
     for kind in hierarchy.DRIVERS:
         group = [e for e in entries if e.driver == kind]
@@ -165,15 +169,19 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
             trace_every=max(1, round(TRACE_SECONDS / (float(params.race.dt) * repeat))),
         )
 
-        def one(i, strat, params, actor_params, pit_params, race=race):
-            track = jax.tree_util.tree_map(lambda x: x[i], pool)
+        def one(race_of, params, actor_params, pit_params, race=race):
+            track, i, key, strat = race_of
             car_axis = jax.tree_util.tree_map(lambda x: x[None], strat)
-            return race(track, params, car_axis, actor_params, pit_params, i, sc_key=keys[i])
+            return race(track, params, car_axis, actor_params, pit_params, i, sc_key=key)
 
-        program = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0, None, None, None)),
-                                   in_axes=(0, 0, None, None, None)))
-        logs = program(ids, strategies, params, actor_params if kind == "learned" else None, pit_params)
-        out[kind] = jax.tree_util.tree_map(np.asarray, logs)
+        # every (track, entry) is one race, raced in fixed blocks: its result is the same in any report. The
+        # tracks go in as inputs, not as constants of the program, which XLA would fold (with other float
+        # paths) where the pool has a single track.
+        program = jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))
+        per_track, per_cell = track_by_entry((pool, ids, keys), strategies)
+        logs = in_blocks(program, (*per_track, per_cell), params, actor_params if kind == "learned" else None,
+                         pit_params, on_block=on_block)
+        out[kind] = by_track_and_entry(logs, len(seeds))
     return out
 
 
@@ -546,7 +554,7 @@ def race_grid(seed: int, laps: int, cars: int, *, track_cfg, mode: str, actor, a
         pit_obs_dim=pit_obs_dim, max_decisions=max_decisions_for(laps, driver_table, float(params.race.dt), repeat),
         trace_every=max(1, round(TRACE_SECONDS / (float(params.race.dt) * repeat))),
     )
-    track = jax.jit(evaluate.held_out_track, static_argnums=1)(seed, track_cfg)
+    track = evaluate.raced_track(seed, track_cfg)
     strategies = hierarchy.stack([e.strategy for e in entries])
     log = jax.tree_util.tree_map(np.asarray, jax.jit(race)(track, params, strategies, actor_params, pit_params))
     finish = [float(log.race_time[c]) if log.finished[c] else None for c in range(cars)]

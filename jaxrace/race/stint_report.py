@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from jaxrace.race import hierarchy
 from jaxrace.race import report as race_eval
+from jaxrace.race.blocks import by_track_and_entry, in_blocks, track_by_entry
 from jaxrace.sim import pit_wall, stints
 from jaxrace.sim import stint_references as R
 
@@ -106,7 +106,7 @@ def race_entries(pairs, seeds, *, track_cfg, mode: str, laps: int, actor, actor_
                  pit_params, stint: stints.StintConfig, params: stints.StintParams, race_fields: dict,
                  max_decisions: int) -> dict:
     """RaceLogs (numpy, leading axes (tracks, entries)) per driver kind, as race.report.race_entries;
-    race_fields: the full env's RaceParams of the race (env_race)."""
+    race_fields: the full env's RaceParams of the race (env_race). Raced in fixed blocks (race.blocks)."""
     pool = race_eval.held_out_pool(seeds, track_cfg)
     ids = jnp.arange(len(seeds))
     sc_keys = race_eval.sc_keys(seeds)
@@ -125,14 +125,16 @@ def race_entries(pairs, seeds, *, track_cfg, mode: str, laps: int, actor, actor_
                                                             / (float(env_params.race.dt) * repeat))))
         never = jax.tree_util.tree_map(lambda x: x[None], hierarchy.PitStrategy.never(laps))
 
-        def one(i, strat, env_params, actor_params, mlp, race=race, never=never):
-            track = jax.tree_util.tree_map(lambda x: x[i], pool)
-            return race(track, env_params, never, actor_params, (strat, mlp), i, sc_key=sc_keys[i])
+        def one(race_of, env_params, actor_params, mlp, race=race, never=never):
+            track, i, key, strat = race_of
+            return race(track, env_params, never, actor_params, (strat, mlp), i, sc_key=key)
 
-        program = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0, None, None, None)),
-                                   in_axes=(0, None, None, None, None)))
-        logs = program(ids, strategists, env_params, actor_params if kind == "learned" else None, pit_params)
-        out[kind] = jax.tree_util.tree_map(np.asarray, logs)
+        # every (track, entry) is one race, raced in fixed blocks (race.report.race_entries says why so)
+        cells = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (len(seeds),) + x.shape), strategists)
+        per_track, per_cell = track_by_entry((pool, ids, sc_keys), cells)
+        logs = in_blocks(jax.jit(jax.vmap(one, in_axes=(0, None, None, None))), (*per_track, per_cell),
+                         env_params, actor_params if kind == "learned" else None, pit_params)
+        out[kind] = by_track_and_entry(logs, len(seeds))
     return out
 
 

@@ -40,7 +40,7 @@ def write_pit_lap_gif(path: Path, seed: int, laps: int, *, track_cfg, mode, acto
     race = hierarchy.make_race(env, ("learned",), laps=laps, repeat=repeat, actor=actor, pit_net=pit_net,
                                pit_obs_dim=pit_obs_dim, max_decisions=max_decisions, snapshots=max_frames * EVERY,
                                stint=stint, stint_policy=stint_policy)
-    track = jax.jit(evaluate.held_out_track, static_argnums=1)(seed, track_cfg)
+    track = evaluate.raced_track(seed, track_cfg)
     strat = jax.tree_util.tree_map(lambda x: x[None], PitStrategy.learned(laps))
     sc_key = race_eval.sc_keys([seed])[0] if stint is not None else None
     run = jax.jit(lambda lap: race(track, params, strat, actor_params, pit_params, None, lap, sc_key=sc_key))

@@ -178,3 +178,29 @@ def test_paper_mode_runs_the_same_report(exports, capsys):
     assert report["mode"] == "paper" and "paper's constant rates" in report["expert_table"]
     expert = next(e for e in report["entries"] if e["name"].startswith("expert"))
     assert expert["races"][0]["outcome"] == "finished"
+
+
+def test_a_track_races_the_same_alone_and_among_others(exports):
+    """A race's log does not depend on the other races of its report: the driver's network and the sim take
+    other float paths in other batch sizes, and a closed-loop race grows the last bits into seconds."""
+    import numpy as np
+
+    from jaxrace.learn.artifacts import saved_track_config
+    from jaxrace.race import hierarchical, report
+
+    pair = hierarchical.load_pair(exports / "driver", exports / "pit")
+    tables = hierarchical.resolve_tables(None, exports / "pit", "physical")
+    entries = report.lineup(2, tables.driver, tables.expert, learned_pit=True, thresholds=(0.3,))
+
+    def logs(seeds):
+        return report.race_entries(entries, seeds, track_cfg=saved_track_config(pair.meta),
+                                   mode="physical", laps=2, **pair.race, driver_table=tables.driver,
+                                   expert_table=tables.expert)
+
+    alone = logs([SEED])
+    # 7 tracks x 5 learned entries: SEED's races are the last lanes of a block and the first of the next
+    among = logs([1003, 1001, 1007, 1002, 1005, 1004, SEED])
+    for kind in ("learned", "expert"):
+        for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(alone[kind]),
+                                jax.tree_util.tree_leaves(among[kind])):
+            np.testing.assert_array_equal(a[0], b[-1], err_msg=f"{kind}{jax.tree_util.keystr(path)}")

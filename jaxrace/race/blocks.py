@@ -1,0 +1,62 @@
+"""Races run in blocks of a fixed size, so a race's result does not depend on what it is raced beside.
+
+XLA's CPU kernels take other float paths for other batch sizes, and a closed-loop race grows the last bits
+into hundredths of a second: raced in one batch, a track's mean flying lap moved by up to 0.13 s when 20 more
+tracks were raced beside it. Within a batch the position counts too: in a block of 20, one 10-lap race moved
+by 0.08 s between positions 18 and 0, while in a block of 32 none of 32 races moved between positions. Most
+likely the per-race scalars of the sim are vectorised 8 (AVX2) or 16 (AVX-512) lanes at a time with a scalar
+tail (positions 16-19 of 20). In a block that is a whole number of vectors every race then takes the same path
+at every position, beside any other races (tests check it), so every report races in blocks of RACE_BLOCK:
+the races asked for, padded with copies of the last one, one compiled block program called block after block."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+RACE_BLOCK = 32  # a whole number of 8- and 16-lane vectors
+
+
+def in_blocks(program, batched, *shared, block: int | None = None, on_block=None):
+    """program(batched block, *shared): a jitted vmap of one race over the leading axis of every leaf of
+    `batched` (a pytree, R races along it). Runs it on blocks of `block` races (the last padded with copies of
+    the last race) and returns its outputs for the R races, stacked along a leading axis, as numpy arrays: the
+    same numbers for a race whatever R is and whatever it is raced beside. block: default RACE_BLOCK (read at
+    the call). on_block(done, total) after each block, for a progress bar."""
+    block = RACE_BLOCK if block is None else block
+    sizes = {np.shape(x)[0] for x in jax.tree_util.tree_leaves(batched)}
+    if len(sizes) != 1:
+        raise ValueError(f"every batched input needs the same leading size, got {sorted(sizes)}")
+    (races,) = sizes
+    if races == 0:
+        raise ValueError("no races to run")
+    count = -(-races // block)
+    host = jax.tree_util.tree_map(np.asarray, batched)
+    parts = []
+    for b in range(count):
+        rows = np.minimum(np.arange(b * block, (b + 1) * block), races - 1)
+        parts.append(jax.device_get(program(jax.tree_util.tree_map(lambda x, r=rows: x[r], host), *shared)))
+        if on_block is not None:
+            on_block(b + 1, count)
+    return jax.tree_util.tree_map(lambda *ys: np.concatenate(ys)[:races], *parts)
+
+
+def track_by_entry(per_track, per_cell):
+    """The races of a report, one per (track, entry), track-major along one leading axis (in_blocks' input):
+    per_track (every leaf (T, ...)) repeated for each entry, per_cell (every leaf (T, E, ...)) as it is."""
+    ((tracks, entries),) = {np.shape(x)[:2] for x in jax.tree_util.tree_leaves(per_cell)}
+
+    def spread(x):
+        x = np.broadcast_to(np.asarray(x)[:, None], (tracks, entries) + np.shape(x)[1:])
+        return flat(x)
+
+    def flat(x):
+        x = np.asarray(x)
+        return x.reshape((tracks * entries,) + x.shape[2:])
+
+    return jax.tree_util.tree_map(spread, per_track), jax.tree_util.tree_map(flat, per_cell)
+
+
+def by_track_and_entry(out, tracks: int):
+    """in_blocks' outputs for track_by_entry's races, back to leading axes (tracks, entries)."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((tracks, x.shape[0] // tracks) + x.shape[1:]), out)
