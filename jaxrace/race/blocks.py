@@ -5,9 +5,10 @@ into hundredths of a second: raced in one batch, a track's mean flying lap moved
 tracks were raced beside it. Within a batch the position counts too: in a block of 20, one 10-lap race moved
 by 0.08 s between positions 18 and 0, while in a block of 32 none of 32 races moved between positions. Most
 likely the per-race scalars of the sim are vectorised 8 (AVX2) or 16 (AVX-512) lanes at a time with a scalar
-tail (positions 16-19 of 20). In a block that is a whole number of vectors every race then takes the same path
-at every position, beside any other races (tests check it), so every report races in blocks of RACE_BLOCK:
-the races asked for, padded with copies of the last one, one compiled block program called block after block."""
+tail (positions 16-19 of 20). In a block that is a whole number of vectors a race then takes the same path
+at every position, beside any other races (tests check it; one case is still open, a driver that reads the box
+request: experiments/results/race_blocks/). So every report races in blocks of RACE_BLOCK: the races asked
+for, padded with copies of the last one, one compiled block program called block after block."""
 
 from __future__ import annotations
 
