@@ -24,7 +24,7 @@ $(VENV)/.installed-%: $(VENV)/bin/python pyproject.toml requirements/constraints
 
 install: $(STAMP)  ## create .venv with the pinned dependency set
 
-train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, then the stint race (driver fine-tuned on every compound, its fit, the stint strategist, its report), into runs/racing (52-80 min on 2 cores, by host)
+train: $(STAMP)  ## train the racing driver, the lap table measured on it, the strategist, then both together, then the stint race (driver fine-tuned on every compound, its fit, the stint strategist, its report), into runs/racing (26-80 min on 2 cores, by host)
 	$(VENV)/bin/jaxrace train all --preset racing --out runs/racing --force
 
 # make race: the stint race (compounds, fuel load, safety cars) of the committed stint pair on 5 held-out tracks;
