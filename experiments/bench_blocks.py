@@ -1,14 +1,16 @@
 """Races in fixed blocks (jaxrace.race.blocks) against one batch of every race, side by side in one run on the
 same driver export: what a track's result depends on, and what the blocks cost.
 
-"one batch" is the same code with each call of `in_blocks` given one block of all its races, so every race (and
-every track's generation) goes in one vmapped batch, as the reports raced before the blocks.
+"one batch" is the same code with each call of `in_blocks` given one block of all its races and no tail, so every
+race (and every track's generation) goes in one vmapped batch, as the reports raced before the blocks.
 
 - spread: the driver alone on `--seeds` (3 laps, the crash census's races): each track's mean flying lap when it
   is raced alone, among the first 20 and among 40, both ways. One batch moves it with the others; blocks do not.
+- place: one track's race copied into every place of one block (the census's 3-lap race of the driver), with the
+  block's tail of padding lanes and without it (BLOCK_TAIL = 0): which places differ from the first.
 - time: the census of 200 tracks (one batch of 50 at a time before, so `--census-batch 50`), one track's
   `race_export` (its limits included) and a 3-lap race report on 20 tracks (`hierarchical_report`, 14 entries),
-  blocks against one batch, median of `--repeats`.
+  blocks against one batch and against blocks without their tail, median of `--repeats`.
 
     .venv/bin/python experiments/bench_blocks.py [--driver experiments/pretrained/racing/driver] [--only spread]
 """
@@ -35,7 +37,7 @@ def main() -> None:
     parser.add_argument("--alone", type=int, default=4, help="tracks raced alone, one at a time")
     parser.add_argument("--repeats", type=int, default=2, help="timed runs of each setting (median)")
     parser.add_argument("--census-batch", type=int, default=50, help="the census's batch before the blocks")
-    parser.add_argument("--only", choices=("spread", "time"), help="only the spread or only the timings")
+    parser.add_argument("--only", choices=("spread", "place", "time"), help="only one of the three checks")
     args = parser.parse_args()
 
     import numpy as np
@@ -43,18 +45,25 @@ def main() -> None:
     from jaxrace.race import blocks, evaluate, hierarchical
 
     stem = Path(args.driver)
-    block = blocks.RACE_BLOCK
+    block, tail = blocks.RACE_BLOCK, blocks.BLOCK_TAIL
 
     import jax
 
     from jaxrace.race import report
 
-    def one_batch_of_all(program, batched, *shared, block=None, on_block=None, size=None):
+    def one_batch_of_all(program, batched, *shared, block=None, tail=None, on_block=None, size=None):
         races = {np.shape(x)[0] for x in jax.tree_util.tree_leaves(batched)}.pop()
-        return blocks.in_blocks(program, batched, *shared, block=size or races, on_block=on_block)
+        return blocks.in_blocks(program, batched, *shared, block=size or races, tail=0, on_block=on_block)
 
-    def way(one_batch: bool, size, fn):
-        """fn() with every in_blocks of the races one batch of all its races (or of `size`), or as it is."""
+    def way(one_batch, size, fn):
+        """fn() with every in_blocks of the races one batch of all its races (or of `size`), or as it is
+        (one_batch False), or in blocks without their tail (one_batch "no tail")."""
+        if one_batch == "no tail":
+            try:
+                blocks.BLOCK_TAIL = 0
+                return fn()
+            finally:
+                blocks.BLOCK_TAIL = tail
         if not one_batch:
             return fn()
         patched = lambda *a, **k: one_batch_of_all(*a, **k, size=size)  # noqa: E731
@@ -82,7 +91,16 @@ def main() -> None:
                   f"{int(np.isnan(among20).sum())} vs {int(np.isnan(among40[:20]).sum())}; first {args.alone} alone vs "
                   f"among 40: max |diff| {np.nanmax(d1):.4f} s, differing {int((d1 > 0).sum())}/{args.alone}",
                   flush=True)
-    if args.only == "spread":
+    if args.only in (None, "place"):
+        for seed in range(args.seeds, args.seeds + args.alone):
+            for mode in ("no tail", False):
+                laps = flying([seed] * block, mode)
+                differ = [i for i in range(block) if not laps[i] == laps[0]]
+                name = "without the tail" if mode else f"with a tail of {tail}"
+                print(f"track {seed}, its race in each of the {block} places of a block {name}: "
+                      f"{len(differ)} places differ from the first {differ} (flying laps "
+                      f"{sorted({round(float(x), 4) for x in laps})} s)", flush=True)
+    if args.only in ("spread", "place"):
         return
 
     census_seeds = list(range(2000, 2200))
@@ -97,13 +115,14 @@ def main() -> None:
     }
     for name, run in runs.items():
         times = {}
-        for one_batch in (True, False):
+        for one_batch in (True, "no tail", False):
             run(one_batch)  # compile (and fill the persistent cache) outside the timing
             times[one_batch] = [timed(lambda r=run, o=one_batch: r(o))[0] for _ in range(args.repeats)]
-        old, new = (statistics.median(times[k]) for k in (True, False))
-        print(f"{name}: blocks {new:.1f} s, one batch {old:.1f} s, ratio {new / old:.2f}x "
-              f"(runs {', '.join(f'{t:.1f}' for t in times[False])} | {', '.join(f'{t:.1f}' for t in times[True])})",
-              flush=True)
+        old, bare, new = (statistics.median(times[k]) for k in (True, "no tail", False))
+        runs_of = lambda k, ts=times: ", ".join(f"{t:.1f}" for t in ts[k])  # noqa: E731
+        print(f"{name}: blocks {new:.1f} s, blocks without the tail {bare:.1f} s, one batch {old:.1f} s; ratios "
+              f"{new / old:.2f}x one batch, {new / bare:.2f}x no tail (runs {runs_of(False)} | {runs_of('no tail')} | "
+              f"{runs_of(True)})", flush=True)
 
 
 if __name__ == "__main__":

@@ -2,29 +2,31 @@
 
 XLA's CPU kernels take other float paths for other batch sizes, and a closed-loop race grows the last bits
 into hundredths of a second: raced in one batch, a track's mean flying lap moved by up to 0.13 s when 20 more
-tracks were raced beside it. Within a batch the position counts too: in a block of 20, one 10-lap race moved
-by 0.08 s between positions 18 and 0, while in a block of 32 none of 32 races moved between positions. Most
-likely the per-race scalars of the sim are vectorised 8 (AVX2) or 16 (AVX-512) lanes at a time with a scalar
-tail (positions 16-19 of 20). In a block that is a whole number of vectors a race then takes the same path
-at every position, beside any other races (tests check it; one case is still open, a driver that reads the box
-request: experiments/results/race_blocks/). So every report races in blocks of RACE_BLOCK: the races asked
-for, padded with copies of the last one, one compiled block program called block after block."""
+tracks were raced beside it. Within a batch the place counts too. A vectorised loop over the lanes of a block
+leaves its last vector's worth of lanes to a scalar epilogue, which rounds some ops otherwise: with one race
+copied into every lane of a block of 24, 32, 48 or 64, the last 8 lanes differed and every other lane was the
+same (an AVX-512 host; experiments/results/race_blocks/). So every report races in blocks of RACE_BLOCK races
+followed by BLOCK_TAIL lanes of padding, copies whose results are thrown away: a race always sits in the
+vectorised body of a block of one fixed size, whatever it is raced beside and wherever it falls."""
 
 from __future__ import annotations
 
 import jax
 import numpy as np
 
-RACE_BLOCK = 32  # a whole number of 8- and 16-lane vectors
+RACE_BLOCK = 32  # races a block program runs: a whole number of 8- and 16-lane vectors
+BLOCK_TAIL = 16  # lanes of padding after them, at least one vector of the widest (16 floats, AVX-512)
 
 
-def in_blocks(program, batched, *shared, block: int | None = None, on_block=None):
+def in_blocks(program, batched, *shared, block: int | None = None, tail: int | None = None, on_block=None):
     """program(batched block, *shared): a jitted vmap of one race over the leading axis of every leaf of
     `batched` (a pytree, R races along it). Runs it on blocks of `block` races (the last padded with copies of
-    the last race) and returns its outputs for the R races, stacked along a leading axis, as numpy arrays: the
-    same numbers for a race whatever R is and whatever it is raced beside. block: default RACE_BLOCK (read at
-    the call). on_block(done, total) after each block, for a progress bar."""
+    the last race), each followed by `tail` copies of its last race whose results are dropped, and returns its
+    outputs for the R races, stacked along a leading axis, as numpy arrays: the same numbers for a race whatever
+    R is and whatever it is raced beside. block, tail: default RACE_BLOCK and BLOCK_TAIL (read at the call).
+    on_block(done, total) after each block, for a progress bar."""
     block = RACE_BLOCK if block is None else block
+    tail = BLOCK_TAIL if tail is None else tail
     sizes = {np.shape(x)[0] for x in jax.tree_util.tree_leaves(batched)}
     if len(sizes) != 1:
         raise ValueError(f"every batched input needs the same leading size, got {sorted(sizes)}")
@@ -36,7 +38,9 @@ def in_blocks(program, batched, *shared, block: int | None = None, on_block=None
     parts = []
     for b in range(count):
         rows = np.minimum(np.arange(b * block, (b + 1) * block), races - 1)
-        parts.append(jax.device_get(program(jax.tree_util.tree_map(lambda x, r=rows: x[r], host), *shared)))
+        rows = np.concatenate([rows, np.full(tail, rows[-1])])  # the tail: lanes the epilogue rounds otherwise
+        out = jax.device_get(program(jax.tree_util.tree_map(lambda x, r=rows: x[r], host), *shared))
+        parts.append(jax.tree_util.tree_map(lambda x: x[:block], out))
         if on_block is not None:
             on_block(b + 1, count)
     return jax.tree_util.tree_map(lambda *ys: np.concatenate(ys)[:races], *parts)

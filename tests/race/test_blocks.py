@@ -46,3 +46,21 @@ def test_a_held_out_track_is_the_same_alone_and_among_others():
     np.testing.assert_allclose(np.asarray(jax.jit(evaluate.held_out_track, static_argnums=1)(1000, cfg).xy),
                                np.asarray(alone.xy), atol=1e-3)
     assert isinstance(among.xy, jnp.ndarray) and among.xy.shape[0] == 32
+
+
+
+def test_a_race_is_the_same_in_every_place_of_a_block():
+    """One expert race copied into all 32 places of a block. Without the block's tail (BLOCK_TAIL = 0) the
+    vectorised loops leave the last lanes to a scalar epilogue, which rounds otherwise: on an AVX-512 host the
+    last 8 places differed here (experiments/results/race_blocks/)."""
+    from jaxrace.race import report
+    from jaxrace.race.hierarchy import PitStrategy
+    from jaxrace.sim import strategy
+
+    table = strategy.default_lap_table()
+    entry = report.Entry(report.Kind.EXPERT, "expert", "expert", PitStrategy.never(3))
+    log = report.race_entries([entry], [1002] * blocks.RACE_BLOCK, track_cfg=TrackConfig(), mode="physical",
+                              laps=3, driver_table=table, expert_table=table)["expert"]
+    differ = [i for i in range(blocks.RACE_BLOCK)
+              if any(not np.array_equal(x[i], x[0]) for x in jax.tree_util.tree_leaves(log))]
+    assert differ == []
