@@ -95,7 +95,7 @@ def main() -> None:
         for seed in range(args.seeds, args.seeds + args.alone):
             for mode in ("no tail", False):
                 laps = flying([seed] * block, mode)
-                differ = [i for i in range(block) if not laps[i] == laps[0]]
+                differ = [i for i in range(block) if not np.array_equal(laps[i], laps[0], equal_nan=True)]
                 name = "without the tail" if mode else f"with a tail of {tail}"
                 print(f"track {seed}, its race in each of the {block} places of a block {name}: "
                       f"{len(differ)} places differ from the first {differ} (flying laps "

@@ -48,7 +48,6 @@ def test_a_held_out_track_is_the_same_alone_and_among_others():
     assert isinstance(among.xy, jnp.ndarray) and among.xy.shape[0] == 32
 
 
-
 def test_a_race_is_the_same_in_every_place_of_a_block():
     """One expert race copied into all 32 places of a block. Without the block's tail (BLOCK_TAIL = 0) the
     vectorised loops leave the last lanes to a scalar epilogue, which rounds otherwise: on an AVX-512 host the
