@@ -16,3 +16,46 @@ Floors (imports run down this list only; tests/package/test_layers.py checks eve
 """
 
 __version__ = "0.1.0"
+
+import importlib.abc
+import importlib.util
+import sys
+
+_LAZY = {"make": "jaxrace.sim.registry", "registered_envs": "jaxrace.sim.registry",
+         "register": "jaxrace.sim.registry", "policies": "jaxrace.policies"}
+__all__ = ["make", "registered_envs", "register", "policies", "__version__"]
+
+
+def __getattr__(name):
+    """`jaxrace.make`, `registered_envs`, `register` and `policies` import on first use: `import jaxrace` stays
+    light for the command line."""
+    if name not in _LAZY:
+        raise AttributeError(f"module 'jaxrace' has no attribute {name!r}")
+    module = importlib.import_module(_LAZY[name])
+    return module if module.__name__ == f"jaxrace.{name}" else getattr(module, name)
+
+
+class _GymnaxHook(importlib.abc.MetaPathFinder):
+    """Registers jaxrace's ids with gymnax ("jaxrace/Race-v0", ...) once gymnax is imported, in either order of
+    the two imports, without importing gymnax (seconds) for users who never do."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname != "gymnax":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(fullname)
+        if spec is not None and spec.loader is not None:
+            run = spec.loader.exec_module
+
+            def exec_module(module):
+                run(module)
+                importlib.import_module("jaxrace.sim.registry").register_with_gymnax()
+
+            spec.loader.exec_module = exec_module
+        return spec
+
+
+if "gymnax" in sys.modules:
+    importlib.import_module("jaxrace.sim.registry").register_with_gymnax()
+else:
+    sys.meta_path.insert(0, _GymnaxHook())

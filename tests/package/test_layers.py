@@ -8,7 +8,7 @@ import jaxrace
 
 PACKAGE = Path(jaxrace.__file__).parent
 # floor of each top-level part of the package; a module may import its own floor or a lower one
-FLOORS = {"errors": 0, "data": 0, "sim": 0, "io": 1, "learn": 2, "race": 3, "pipeline": 4,
+FLOORS = {"errors": 0, "data": 0, "sim": 0, "io": 1, "learn": 2, "race": 3, "pipeline": 4, "policies": 3,
           "viz": 5, "gym": 5, "gym_vector": 5, "play": 5, "cli": 6, "__main__": 6}
 FACE_FLOOR = 5
 FACE_ONLY_MODULES = ("argparse", "tqdm", "matplotlib", "pygame", "PIL", "imageio", "tensorboardX")
