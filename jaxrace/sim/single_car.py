@@ -10,7 +10,6 @@ rasterising one; with no pool every reset generates its own track.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
