@@ -1,8 +1,8 @@
-# Every target bootstraps what it needs: a fresh machine only needs python3 (>=3.10) and make.
+# Every target bootstraps what it needs: a fresh machine only needs python3 (>=3.11) and make.
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-EXTRAS ?= dev,viz,gym,play,tensorboard
+EXTRAS ?= dev,viz,gym,play,tensorboard,gymnax
 # Compiled XLA programs persist across runs (tests, benches, training).
 export JAX_COMPILATION_CACHE_DIR ?= $(HOME)/.cache/jaxrace/jax
 
@@ -28,8 +28,8 @@ train: $(STAMP)  ## train the racing driver, the lap table measured on it, the s
 	$(VENV)/bin/jaxrace train all --preset racing --out runs/racing --force
 
 # make race: the stint race (compounds, fuel load, safety cars) of the committed stint pair on 5 held-out tracks;
-# make race RACE=laps: the lap-table race of round one (box or stay out), the racing joint pair beside the pair
-# trained apart on track 1000, a safety car on laps 3-4
+# make race RACE=laps: the lap-table race (box or stay out: Strategy-v0's race on track), the racing joint pair
+# beside the pair trained apart on track 1000, a safety car on laps 3-4
 RACE ?= stints
 RACE_stints = --driver experiments/pretrained/stints/driver.npz --pit experiments/pretrained/stints/pit.npz --seeds 1000-1004 \
 	--gif runs/race/pit_lap.gif

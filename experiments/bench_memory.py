@@ -1,4 +1,4 @@
-"""Resident memory across many compiled chunks of the driver's host loop (issue 7: it must stay flat).
+"""Resident memory across many compiled chunks of the driver's host loop (it must stay flat).
 
     python experiments/bench_memory.py [--chunks 120] [--preset tiny]
 

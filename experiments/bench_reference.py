@@ -1,4 +1,4 @@
-"""The lap-time yardstick on held-out tracks 1000-1019 (issue 14, item 1), old against new.
+"""The lap-time yardstick on held-out tracks 1000-1019 (the exact min-curvature line), old against new.
 
     python experiments/bench_reference.py [--seeds 1000-1019] [--min-time-steps 300]
                                           [--out experiments/results/reference_yardstick.txt]
@@ -32,7 +32,7 @@ from jaxrace.sim import reference
 from jaxrace.sim.car import GRAVITY
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
-# -- the previous yardstick (jaxrace/race/reference.py before issue 14), kept here to compare against --------
+# -- the previous yardstick (an Adam-fitted line, replaced by sim/reference.py's exact solve), to compare against
 
 
 def old_profile(ds, kappa, params, grip_scale=1.0, fuel=1.0):

@@ -4,8 +4,11 @@ vector env beside SB3 PPO CnnPolicy on gymnasium's CarRacing-v3, measured side b
     .venv/bin/python experiments/bench_vector.py                      # N = 1, 16, 64, 256; SB3 16 vs 8 envs
     .venv/bin/python experiments/bench_vector.py --quick --torch-threads 1   # smoke run, tiny sizes
 
-Raw: random actions sampled on the host each step (as a Python training loop would), timed after a warm-up
-(compile), median of several repeats; auto-resets (a new track per episode) are part of the figure. SB3: the
+Raw: actions made on the host each step (as a Python training loop would), timed after a warm-up (compile),
+median of several repeats, one physics step per env step (action_repeat 1: the most resets per step). Two
+policies side by side: random actions, which end almost no episode, and constant throttle straight ahead, which
+crashes at the first corner, so that many steps reset some env (a reset draws a track from the env's pool).
+SB3: the
 CarRacing setup of experiments/bench_train.py (64x64 grey frames, frame skip 2, 2 stacked, DummyVecEnv of 8)
 and the same PPO settings for both; each side warms up with one `learn`, then a second `learn` is timed without
 resetting the envs, and the time spent inside the env's `step_wait` gives the env's share of SB3's time.
@@ -28,29 +31,42 @@ QUICK = dict(sizes=(1, 4), repeats=2, steps=5, sb3_envs=2, car_envs=2, n_steps=1
              sb3_steps=32, texture_size=512)
 
 
-def raw_vector(sizes, repeats, steps, texture_size) -> list[dict]:
+POLICIES = ("random", "crash")
+CRASH = np.array([0.0, 1.0, 0.0, 0.0], np.float32)  # full throttle, straight ahead: off at the first corner
+
+
+def raw_vector(sizes, repeats, steps, texture_size, policy: str = "random") -> list[dict]:
     from jaxrace.gym_vector import JaxRaceVectorEnv
 
     rows = []
     for n in sizes:
-        env = JaxRaceVectorEnv(n, texture_size=texture_size)
+        env = JaxRaceVectorEnv(n, texture_size=texture_size, action_repeat=1)
         low, high = env.single_action_space.low, env.single_action_space.high
         rng = np.random.default_rng(0)
+
+        def act(n=n, rng=rng, low=low, high=high):
+            if policy == "crash":
+                return np.tile(CRASH, (n, 1))
+            return rng.uniform(low, high, (n, 4)).astype(np.float32)
+
         env.reset(seed=0)
         t0 = time.perf_counter()
         for _ in range(3):  # the first step compiles
-            env.step(rng.uniform(low, high, (n, 4)).astype(np.float32))
+            env.step(act())
         warmup_s = time.perf_counter() - t0
-        times, ends = [], 0
+        times, ends, resetting = [], 0, 0
         for _ in range(repeats):
             t0 = time.perf_counter()
             for _ in range(steps):
-                _, _, terminated, truncated, _ = env.step(rng.uniform(low, high, (n, 4)).astype(np.float32))
-                ends += int((terminated | truncated).sum())
+                _, _, terminated, truncated, _ = env.step(act())
+                done = terminated | truncated
+                ends += int(done.sum())
+                resetting += bool(done.any())
             times.append(time.perf_counter() - t0)
         env.close()
-        rows.append({"num_envs": n, "steps_per_s": n * steps / statistics.median(times), "episode_ends": ends,
-                     "timed_steps": n * steps * repeats, "warmup_s": warmup_s})
+        rows.append({"num_envs": n, "policy": policy, "steps_per_s": n * steps / statistics.median(times),
+                     "episode_ends": ends, "steps_with_a_reset": resetting, "timed_steps": steps * repeats,
+                     "warmup_s": warmup_s})
     return rows
 
 
@@ -119,6 +135,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny batch sizes and step counts")
     parser.add_argument("--sizes", help="comma-separated raw batch sizes (default 1,16,64,256)")
     parser.add_argument("--repeats", type=int, help="timed repeats per size, median taken (default 5)")
+    parser.add_argument("--steps", type=int, help="timed steps per repeat (default 50)")
     parser.add_argument("--sb3-steps", type=int, help="timed SB3 PPO steps per env kind (default 4096)")
     parser.add_argument("--torch-threads", type=int, help="torch.set_num_threads (default: torch's own)")
     parser.add_argument("--no-sb3", action="store_true", help="raw vector-env figures only")
@@ -127,9 +144,11 @@ def main(argv=None) -> dict:
     spec = dict(QUICK if args.quick else FULL)
     if args.sizes:
         spec["sizes"] = tuple(int(n) for n in args.sizes.split(","))
-    spec.update({k: v for k, v in (("repeats", args.repeats), ("sb3_steps", args.sb3_steps)) if v is not None})
+    spec.update({k: v for k, v in (("repeats", args.repeats), ("sb3_steps", args.sb3_steps), ("steps", args.steps))
+                 if v is not None})
 
-    raw = raw_vector(spec["sizes"], spec["repeats"], spec["steps"], spec["texture_size"])
+    raw = {policy: raw_vector(spec["sizes"], spec["repeats"], spec["steps"], spec["texture_size"], policy)
+           for policy in POLICIES}
     sb3 = {}
     if not args.no_sb3:
         try:
@@ -143,13 +162,15 @@ def main(argv=None) -> dict:
         except ImportError as err:
             print(f"SB3 figures skipped ({err}): pip install -e '.[bench]'", file=sys.stderr)
 
-    print(f"raw JaxRaceVectorEnv: 64x64 frames, texture {spec['texture_size']}, random host actions, "
+    print(f"raw JaxRaceVectorEnv: 64x64 frames, texture {spec['texture_size']}, actions from the host, "
           f"median of {spec['repeats']} x {spec['steps']} steps, auto-resets included")
-    print("  envs    steps/s  per env/s  vs N=1  episode ends")
-    base = raw[0]["steps_per_s"]
-    for r in raw:
-        print(f"  {r['num_envs']:>4}  {r['steps_per_s']:>9,.0f}  {r['steps_per_s'] / r['num_envs']:>9,.0f}"
-              f"  {r['steps_per_s'] / base:>6.1f}x  {r['episode_ends']:>12}")
+    print("  envs  policy    steps/s  per env/s  episode ends  steps with a reset  crash / random")
+    for random_row, crash_row in zip(raw["random"], raw["crash"]):
+        for r in (random_row, crash_row):
+            ratio = f"{crash_row['steps_per_s'] / random_row['steps_per_s']:.2f}x" if r is crash_row else ""
+            print(f"  {r['num_envs']:>4}  {r['policy']:<7} {r['steps_per_s']:>9,.0f}  "
+                  f"{r['steps_per_s'] / r['num_envs']:>9,.0f}  {r['episode_ends']:>12}  "
+                  f"{r['steps_with_a_reset']:>10} of {r['timed_steps']:<5}  {ratio:>14}")
     if "carracing" in sb3:
         jr, cr = sb3["jaxrace"], sb3["carracing"]
         print(f"SB3 PPO CnnPolicy (n_steps {spec['n_steps']}, batch {spec['batch_size']}, {spec['epochs']} epochs, "

@@ -1,8 +1,10 @@
 """Gymnasium adapter (extra `gym`): `import jaxrace.gym` registers `JaxRace-v0`.
 
-One car, camera frames as observations (the driver's view, HUD included), the same four actions as the JAX
-env. Each call runs one jitted env step on the host's default device, so this is for compatibility with
-gymnasium tooling, not for speed: batched training uses `jaxrace.sim.env.RaceEnv` directly.
+`Race-v0` (jaxrace.make) as a Gymnasium Env: one car, camera frames as observations (the driver's view, HUD
+included), the same four actions, the same keyword settings as `jaxrace.make("Race-v0", ...)` (so
+`gymnasium.make("JaxRace-v0", **policy.env_overrides)` is the env a pretrained driver was trained in). Each call
+runs one jitted env step on the host's default device, so this is for compatibility with gymnasium tooling, not
+for speed: batched training vmaps the functional env.
 
     import gymnasium, jaxrace.gym
     env = gymnasium.make("JaxRace-v0", render_mode="rgb_array")
@@ -20,27 +22,23 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from jaxrace.sim import render
-from jaxrace.sim.env import ACTION_SIZE, EnvConfig, RaceEnv
-from jaxrace.sim.track import TrackConfig
+from jaxrace.sim import registry, render
+from jaxrace.sim.env import ACTION_SIZE
+from jaxrace.sim.single_car import CarEnv
 
 ENV_ID = "JaxRace-v0"
+ENV_ID_MADE = "Race-v0"  # the registered env this adapter runs
 INFO_KEYS = ("lap", "lap_time", "race_time", "fuel", "tire", "pit_stops", "speed", "off_track", "box_pending")
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(config: EnvConfig, view: render.RenderConfig):
-    """Jitted reset/step/render shared by every adapter instance with the same static config."""
-    env = RaceEnv(config)
+def _compiled(env: CarEnv, view: render.RenderConfig):
+    """Jitted reset/step/render shared by every adapter instance of the same env (params are arguments)."""
 
     def step(key, state, action, params):
-        obs, state, reward, _, info = env.step(key, state, action, params)
-        picked = {k: info[k][0] for k in INFO_KEYS}
-        return obs.frame[0], state, reward[0], info["terminated"], info["truncated"], picked
-
-    def reset(key, params):
-        obs, state = env.reset(key, params)
-        return obs.frame[0], state
+        frame, state, reward, terminated, info = env.step_env(key, state, action, params)
+        truncated = env.is_truncated(state, params) & ~terminated
+        return frame, state, reward, terminated, truncated, {k: info[k] for k in INFO_KEYS}
 
     def info_of(state):
         race, res = state.race, state.res
@@ -56,8 +54,23 @@ def _compiled(config: EnvConfig, view: render.RenderConfig):
             "box_pending": race.box_pending[0],
         }
 
-    return (env, jax.jit(reset), jax.jit(step), jax.jit(info_of),
-            jax.jit(lambda state, params: env.render(state, params, view)[0]))
+    return (jax.jit(env.reset_env), jax.jit(step), jax.jit(info_of),
+            jax.jit(lambda state, params: env.render(state, params, view)))
+
+
+def _made(overrides: dict):
+    """registry.make("Race-v0", **overrides), the env kept per settings so instances share compiled functions."""
+    try:
+        key = tuple(sorted(overrides.items()))
+        hash(key)
+    except TypeError:  # e.g. an array among the overrides: built anew
+        return registry.make(ENV_ID_MADE, **overrides)
+    return _made_cached(key)
+
+
+@functools.lru_cache(maxsize=8)
+def _made_cached(key: tuple):
+    return registry.make(ENV_ID_MADE, **dict(key))
 
 
 def _to_python(info: dict) -> dict:
@@ -69,39 +82,29 @@ def _to_python(info: dict) -> dict:
 
 
 class JaxRaceEnv(gymnasium.Env):
-    """One car on a procedurally generated track; a new track per reset, drawn from the reset seed.
+    """One car on a procedurally generated track; each reset draws one from the env's pool (`pool_size` tracks
+    from `pool_seed`; pool_size=0 generates a new track at every reset), by the reset seed.
 
     Observation: Box(0, 255, (frame_size, frame_size, 3), uint8). Action: Box(4) = steer [-1, 1],
     throttle [0, 1], brake [0, 1], box (>= 0.5 asks for a pit stop). `info` carries lap, lap_time (last
     completed lap, s), race_time (simulated s), fuel, tire, pit_stops, speed, off_track, box_pending.
+    One step holds the action for `action_repeat` physics steps (4 by default, as the drivers decide).
     `render()` (render_mode="rgb_array") returns a wider, larger view from the same renderer.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(
-        self,
-        render_mode: str | None = None,
-        *,
-        num_laps: int = 3,
-        max_steps: int | None = None,
-        frame_size: int = 64,
-        view_metres: float = 48.0,
-        texture_size: int = 1024,
-        render_size: int = 256,
-        resource_mode: str = "physical",
-        track: TrackConfig | None = None,
-    ):
+    def __init__(self, render_mode: str | None = None, *, render_size: int = 256, **overrides):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
-        config = EnvConfig(num_cars=1, frame_size=frame_size, view_metres=view_metres, texture_size=texture_size,
-                           resource_mode=resource_mode, track=track or TrackConfig())
-        view = render.RenderConfig(render_size, 2.0 * view_metres, True, texture_size)
-        self._env, self._reset, self._step, self._info, self._render = _compiled(config, view)
-        overrides = {"num_laps": num_laps} if max_steps is None else {"num_laps": num_laps, "max_steps": max_steps}
-        self._params = self._env.default_params(**overrides)
-        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / float(self._params.race.dt)))}
+        self._env, self._params = _made(overrides)
+        config = self._env.config
+        view = render.RenderConfig(render_size, 2.0 * config.view_metres, True, config.texture_size, config.car_row)
+        self._reset, self._step, self._info, self._render = _compiled(self._env, view)
+        decision_s = float(self._params.race.dt) * self._env.action_repeat
+        self.metadata = {**self.metadata, "render_fps": max(1, int(round(1.0 / decision_s)))}
+        frame_size = config.frame_size
         self.observation_space = spaces.Box(0, 255, (frame_size, frame_size, 3), np.uint8)
         self.action_space = spaces.Box(
             low=np.array([-1.0, 0.0, 0.0, 0.0], np.float32), high=np.ones(ACTION_SIZE, np.float32), dtype=np.float32
@@ -121,7 +124,7 @@ class JaxRaceEnv(gymnasium.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=np.float32).reshape(1, ACTION_SIZE)
+        action = np.asarray(action, dtype=np.float32).reshape(ACTION_SIZE)
         self._key, key = jax.random.split(self._key)
         frame, self._state, reward, terminated, truncated, info = self._step(key, self._state, action, self._params)
         return np.array(frame), float(reward), bool(terminated), bool(truncated), _to_python(info)

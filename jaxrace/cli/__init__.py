@@ -198,9 +198,9 @@ def _add_train(sub) -> None:
                      "imitation, one more candidate of the selection, raced on the validation and census "
                      "tracks (~1 min each with the default census); default 0: none")
     jnt = p.add_argument_group("joint")
-    jnt.add_argument("--driver", default="experiments/pretrained/driver.npz",
+    jnt.add_argument("--driver", default="experiments/pretrained/racing/driver.npz",
                      help="driver export to warm-start from ('' = fresh)")
-    jnt.add_argument("--pit", default="experiments/pretrained/pit.npz",
+    jnt.add_argument("--pit", default="experiments/pretrained/racing/pit.npz",
                      help="strategist export to warm-start from ('' = fresh)")
     _add_hosts(p, ": driver and joint; the env batch spans every process's devices, process 0 writes")
     p.set_defaults(run="jaxrace.cli.train:run_train")

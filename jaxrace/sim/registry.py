@@ -6,7 +6,8 @@
 
 Every id takes its settings by name as keyword overrides: for the car ids every field of `EnvConfig`,
 `TrackConfig`, `CarParams`, `ResourceParams` and `RaceParams`, plus `action_repeat`, `pool_size` (tracks in the
-pool resets draw from; 0 = a new track generated at every reset) and `pool_seed`; for `Stint-v0` the fields of
+pool resets draw from; 0 = a new track generated at every reset), `pool_seed`, and `tracks` (a Track, or a pool
+of them with a leading axis, to race instead: e.g. held-out tracks); for `Stint-v0` the fields of
 `StintConfig` and `StintParams`; for `Strategy-v0` those of `StrategyConfig` and `table` (a LapTable,
 "expert" or "synthetic"). A name that is not a setting, or a value out of range, raises ConfigError naming it.
 Where gymnax is installed the ids are registered with it too, as "jaxrace/<id>".
@@ -20,16 +21,17 @@ import functools
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 
 from jaxrace.errors import ConfigError
-from jaxrace.sim import stints, strategy
+from jaxrace.sim import render, stints, strategy
 from jaxrace.sim.car import CarParams
 from jaxrace.sim.env import EnvConfig, EnvParams, RaceEnv, validate_params
 from jaxrace.sim.lap_env import LapEnv
 from jaxrace.sim.race import RaceParams
 from jaxrace.sim.resources import ResourceParams
 from jaxrace.sim.single_car import CarEnv
-from jaxrace.sim.track import TrackConfig
+from jaxrace.sim.track import Track, TrackConfig
 
 GYMNAX_PREFIX = "jaxrace/"
 POOL_SIZE = 64  # tracks in a car env's pool by default
@@ -72,7 +74,7 @@ def _int_setting(env_id: str, name: str, value, low: int) -> int:
 
 # ----------------------------------------------------------------------------------------------- car envs
 CAR_GROUPS = {
-    "env": ("action_repeat", "pool_size", "pool_seed"),
+    "env": ("action_repeat", "pool_size", "pool_seed", "tracks"),
     "config": tuple(n for n in _names(EnvConfig) if n != "num_cars"),
     "track": _names(TrackConfig),
     "car": tuple(n for n in _names(CarParams) if n != "steer_grip"),  # EnvConfig.steer_grip sets it
@@ -100,10 +102,33 @@ def _car_env(env_id: str, observation: str, defaults: dict, **overrides):
                                          race=dataclasses.replace(base.race, **settings["race"])))
 
     params = _checked(env_id, params_of)
-    if pool_size:
-        params = race_env.with_track_pool(params, jax.random.PRNGKey(pool_seed), pool_size)
+    if env_settings.get("tracks") is not None:
+        params = _checked(env_id, lambda: _own_pool(race_env, params, env_settings["tracks"]))
+    elif pool_size:
+        tracks, textures = _pool(config, pool_seed, pool_size)
+        params = params.replace(tracks=tracks, textures=textures)
     env = _checked(env_id, lambda: CarEnv(config, params, observation, repeat, name=env_id))
     return env, params
+
+
+@functools.lru_cache(maxsize=4)
+def _pool(config: EnvConfig, seed: int, size: int):
+    """(tracks, textures) of a pool: kept for the next make of the same kind (building one takes seconds)."""
+    params = RaceEnv(config).with_track_pool(EnvParams(), jax.random.PRNGKey(seed), size)
+    return params.tracks, params.textures
+
+
+def _own_pool(race_env: RaceEnv, params: EnvParams, tracks: Track) -> EnvParams:
+    """Params whose resets draw from the given tracks (a Track with a leading axis, or one track)."""
+    if not isinstance(tracks, Track):
+        raise ConfigError(f"tracks must be a Track (one, or a pool with a leading axis), got {type(tracks).__name__}")
+    if jnp.ndim(tracks.length) == 0:
+        tracks = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], tracks)
+    textures = None
+    if race_env.config.frame_size:
+        textures = jax.jit(render.build_textures, static_argnums=(1, 2))(tracks, race_env.config.track,
+                                                                          race_env.config.render_config)
+    return params.replace(tracks=tracks, textures=textures)
 
 
 # ----------------------------------------------------------------------------------------------- lap envs

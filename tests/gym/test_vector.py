@@ -18,7 +18,7 @@ from jaxrace.errors import ConfigError  # noqa: E402
 from jaxrace.gym_vector import JaxRaceVectorEnv  # noqa: E402
 
 N = 3  # one batch size everywhere, so every test reuses the same compiled step
-SMALL = dict(texture_size=512)  # a coarser map keeps the per-reset rasterisation cheap in tests
+SMALL = dict(texture_size=512, action_repeat=1)  # a coarser map: a cheaper pool; one physics step a step
 DT = 0.02
 # env 0 steers off and crashes, env 1 brakes and times out, env 2 drifts off later: episodes end out of step
 ACTIONS = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [-0.3, 0.6, 0.0, 0.0]], np.float32)
@@ -150,7 +150,7 @@ def test_reset_seed_gives_the_same_batch():
     other, _ = envs.reset(seed=8)
     np.testing.assert_array_equal(other[:2], obs[1:])
     assert not np.array_equal(other[2], obs[2])
-    assert not np.array_equal(obs[0], obs[1])  # every env drives its own track
+    assert not np.array_equal(obs[1], obs[2])  # each env draws its own track from the pool (here two differ)
     with pytest.raises(ConfigError, match="3 ints"):
         envs.reset(seed=[1, 2])
     envs.close()

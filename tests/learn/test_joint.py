@@ -93,8 +93,11 @@ def test_the_joint_run_anchors_to_its_driver_s_own_teacher():
     assert (racing.teacher_line, racing.teacher_sight, racing.teacher_brake_scale, racing.teacher_line_margin) == \
         ("min_curvature", 80.0, 0.7, 3.0)
     assert (racing.steer_grip, racing.car_row, racing.view_metres) == (1.5, 0.92, 110.0)
-    default = as_its_driver_had(fresh, export.load_metadata("experiments/pretrained/driver")).driver
-    assert default == fresh.driver
+    untaught = export.load_metadata("experiments/pretrained/racing/driver")
+    untaught = {**untaught, "config": {}, "env": {k: v for k, v in untaught["env"].items()
+                                                 if k in ("frame_size", "view_metres", "action_repeat")}}
+    assert as_its_driver_had(fresh, untaught).driver == dataclasses.replace(  # an export that records no teacher
+        fresh.driver, view_metres=110.0)
 
 
 def test_tiny_joint_chunk_updates_both_layers_and_stays_finite():
@@ -125,7 +128,7 @@ def test_train_joint_cli_warm_starts_exports_and_races(tmp_path, capsys):
     out = tmp_path / "joint"
     assert cli.main(["train", "joint", "--preset", "tiny", "--out", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert report["warm_start"]["driver"].endswith("experiments/pretrained/driver.npz")
+    assert report["warm_start"]["driver"].endswith("experiments/pretrained/racing/driver.npz")
     assert (out / "driver.npz").is_file() and (out / "pit.npz").is_file()
     meta = json.loads((out / "pit.json").read_text())
     assert meta["network"]["obs_dim"] == joint.PIT_OBS_DIM and meta["trained"] == "joint"
@@ -137,7 +140,7 @@ def test_train_joint_cli_warm_starts_exports_and_races(tmp_path, capsys):
     assert "no file" in capsys.readouterr().err
     code = cli.main(["race", "--driver", str(out / "driver.npz"), "--pit", str(out / "pit.npz"), "--seed", "1000",
                      "--laps", "2", "--thresholds", "", "--versus",
-                     "experiments/pretrained/driver.npz,experiments/pretrained/pit.npz", "--json"])
+                     "experiments/pretrained/racing/driver.npz,experiments/pretrained/racing/pit.npz", "--json"])
     assert code == 0
     race = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     names = [e["name"] for e in race["entries"]]
