@@ -49,7 +49,11 @@ class CarEnv(Environment):
         return self._obs(obs), state
 
     def step_env(self, key, state, action, params: EnvParams):
-        action = jnp.asarray(action, jnp.float32).reshape(1, -1)
+        action = jnp.asarray(action, jnp.float32)
+        if action.shape not in ((ACTION_SIZE,), (1, ACTION_SIZE)):
+            raise ValueError(f"{self.name}'s action has shape ({ACTION_SIZE},) = [steer, throttle, brake, box], got "
+                             f"{action.shape} (vmap the env over a batch)")
+        action = action.reshape(1, ACTION_SIZE)
         obs, state, reward, _, info = self._stepper.step(key, state, action, params)
         info = {k: v[0] if jnp.ndim(v) else v for k, v in info.items()}
         return self._obs(obs), state, reward[0], info["terminated"], info

@@ -177,8 +177,8 @@ def default_params(**overrides) -> StintParams:
 
     Why the stops are that large: the only uncertainty is the SCs, so what a closed-loop strategist gains over
     a fixed plan or rule is, roughly, (1 - sc_stop_share) * (cost of a green stop) * (the SCs it can use that
-    the plan does not hit by chance). With F1-like stops (~30 s) that is ~0.6 % of the race; the issue's
-    >= 1.5 % lead over both baselines needs stops of about two laps."""
+    the plan does not hit by chance). With F1-like stops (~30 s) that is ~0.6 % of the race; a closed-loop
+    strategist's lead of >= 1.5 % over both baselines needs stops of about two laps."""
     values = dict(
         base_lap_s=27.0,
         pace_s=(0.0, 0.7, 1.3),
