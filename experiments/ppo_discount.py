@@ -30,7 +30,7 @@ def main(argv=None) -> int:
                         help="driver export to start from (default: the long run's DAgger candidate)")
     parser.add_argument("--updates", type=int, default=900, help="PPO updates (default: the long preset's 900)")
     parser.add_argument("--slide-cost", type=float, default=None,
-                        help="the reward's slide cost (default: the long preset's, 2; the first runs of ppo_safety/: 0)")
+                        help="the reward's slide cost (default: the long preset's, 2; ppo_safety's first runs: 0)")
     args = parser.parse_args(argv)
     if not 0.0 < args.gamma < 1.0:
         parser.error(f"--gamma must be in (0, 1), got {args.gamma}")
