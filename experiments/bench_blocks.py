@@ -42,7 +42,7 @@ def main() -> None:
 
     import numpy as np
 
-    from jaxrace.race import blocks, evaluate, hierarchical
+    from jaxrace.race import blocks, evaluate, pair_report
 
     stem = Path(args.driver)
     block, tail = blocks.RACE_BLOCK, blocks.BLOCK_TAIL
@@ -110,7 +110,7 @@ def main() -> None:
         "race_export, 1 track x 3 laps": lambda one_batch: way(
             one_batch, None, lambda: evaluate.race_export(stem, [args.seeds], laps=3)),
         "race report, 20 tracks x 3 laps, 14 entries": lambda one_batch: way(
-            one_batch, None, lambda: hierarchical.hierarchical_report(stem, Path(args.pit),
+            one_batch, None, lambda: pair_report.hierarchical_report(stem, Path(args.pit),
                                                                         list(range(args.seeds, args.seeds + 20)), 3)),
     }
     for name, run in runs.items():

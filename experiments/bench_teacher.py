@@ -5,7 +5,7 @@ expert's own forward-backward profile on it), at a few grip margins, against the
     .venv/bin/python experiments/bench_teacher.py [--seeds 1000-1019] [--margins 0.92,0.96,1.0] [--json]
 
 A flying lap starts 150 m before the line, on the line followed at its speed there, at full tank and fresh tyres
-(jaxrace.sim.calibrate.flying_lap); the
+(jaxrace.sim.lap_timing.flying_lap); the
 limit is the min-curvature line's, timed at the same start levels. "completed" counts laps that reached the
 line without crashing within the step budget.
 """
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxrace.race.evaluate import held_out_track
-from jaxrace.sim import calibrate, expert, reference
+from jaxrace.sim import expert, lap_timing, reference
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
 
@@ -52,10 +52,10 @@ def main(argv=None) -> int:
     def lap(track, offsets, margin, use_line):
         centre = expert.speed_profile(track, params, margin=margin)
         line = expert.racing_line(track, params, offsets, margin=margin)
-        placed = calibrate.place_before_line(env, track, params, line=line if use_line else None)
+        placed = lap_timing.place_before_line(env, track, params, line=line if use_line else None)
         profile = line if use_line else centre
         placed = (placed[0], profile)
-        out = calibrate.flying_lap(env, params, track, 1.0, 1.0, placed=placed)
+        out = lap_timing.flying_lap(env, params, track, 1.0, 1.0, placed=placed)
         return out["lap_time"], out["completed"]
 
     runs = {}

@@ -3,7 +3,7 @@
     .venv/bin/python experiments/stint_fit.py [--driver D.npz] [--tracks 8] [--out DIR] [--tables DIR]
 
 Measures a lap table per compound (soft, medium, hard; fresh sets at every grid point, lap 2 of a race from
-the grid, race.calibrate) with the scripted expert or a driver export on the same tracks, fits the stint
+the grid, race.lap_table) with the scripted expert or a driver export on the same tracks, fits the stint
 model's terms to them (race.stint_fit), and writes DIR/fit.json (the fitted StintParams, tank laps, the
 residuals, the race parameters they were measured under) and DIR/table_<compound>.json. The stops are priced
 as the stint race's defaults (a 20 s stop + the lane's driving, 42 s a tank refuelling, 4 s for the tyres),

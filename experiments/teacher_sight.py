@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxrace.cli.args import parse_seeds
 from jaxrace.race.evaluate import held_out_track
-from jaxrace.sim import calibrate, expert, reference
+from jaxrace.sim import expert, lap_timing, reference
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
 
@@ -41,8 +41,8 @@ def main(argv=None) -> None:
         plan = jnp.sum(ds / jnp.maximum(line.speed, 1.0))
         act = lambda state, obs, carry, box: (expert.expert_action(state, params, line, pace=args.pace,
                                                                    pedal_band=5.0), carry)
-        placed = calibrate.place_before_line(env, track, params, line=line)
-        lap = calibrate.flying_lap(env, params, track, 0.74, 0.82, policy=(act, ()), repeat=4, placed=placed)
+        placed = lap_timing.place_before_line(env, track, params, line=line)
+        lap = lap_timing.flying_lap(env, params, track, 0.74, 0.82, policy=(act, ()), repeat=4, placed=placed)
         limit = reference.limit_lap_times(track, params, min_time_steps=0)["min_curvature"]
         return plan, lap["lap_time"], lap["completed"], limit
 

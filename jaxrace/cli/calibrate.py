@@ -1,4 +1,4 @@
-"""`jaxrace calibrate`: measure a lap table (jaxrace.race.calibrate), write it, print the grid.
+"""`jaxrace calibrate`: measure a lap table (jaxrace.race.lap_table), write it, print the grid.
 
 Command modules import the library inside their run function: `--help` and bad flags answer before jax loads."""
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 from jaxrace.cli.args import UsageError, check_out_dir, parse_levels
 
-DEFAULT_FUEL = "0.05,0.25,0.5,0.75,1"  # the grid of jaxrace.race.calibrate, as flags
+DEFAULT_FUEL = "0.05,0.25,0.5,0.75,1"  # the grid of jaxrace.race.lap_table, as flags
 DEFAULT_TIRE = "0.05,0.15,0.25,0.4,0.6,0.8,1"
 
 
@@ -19,7 +19,7 @@ def run_calibrate(args) -> dict:
     if out.exists() and not args.force:
         raise UsageError(f"{out} already exists (pass --force to replace it)")
     check_out_dir(out.parent)
-    from jaxrace.race.calibrate import measure_table, write_table
+    from jaxrace.race.lap_table import measure_table, write_table
 
     report = measure_table(fuel_grid, tire_grid, tracks=args.tracks, seed=args.seed, mode=args.mode,
                            driver=getattr(args, "driver", None))

@@ -1,4 +1,4 @@
-"""`jaxrace race --pit`: check the report's flags, race (jaxrace.race.hierarchical), print the paper's Table 1 per
+"""`jaxrace race --pit`: check the report's flags, race (jaxrace.race.pair_report), print the paper's Table 1 per
 entry and the ranking; with --out race.json, race.md and PNG plots; with --gif a GIF of the pit-stop lap."""
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def _human(args, seeds):
 
 
 def run_report(args, driver: Path, pit: Path, seeds: list[int], laps: int | None) -> dict:
-    from jaxrace.race import hierarchical
+    from jaxrace.race import pair_report
 
     thresholds = parse_thresholds(args.thresholds)
     out = _check_out(args)
@@ -68,15 +68,15 @@ def run_report(args, driver: Path, pit: Path, seeds: list[int], laps: int | None
         if args.sc_rate:
             raise UsageError("--sc-rate belongs to the single-car report, not to a grid race (--cars)")
 
-        grid = hierarchical.grid_report(driver, pit, seeds[0], 10 if laps is None else laps, args.cars,
+        grid = pair_report.grid_report(driver, pit, seeds[0], 10 if laps is None else laps, args.cars,
                                         mode=args.mode, table=table)
         text = race_eval.grid_text(grid)
         if not args.json:
             print(text)
         if out is not None:
-            hierarchical.write_grid_files(out, grid, text)
+            pair_report.write_grid_files(out, grid, text)
         return grid.to_dict()
-    report, text = hierarchical.race_report(driver, pit, seeds, laps, out=out, gif=args.gif, figures=figures(),
+    report, text = pair_report.race_report(driver, pit, seeds, laps, out=out, gif=args.gif, figures=figures(),
                                             mode=args.mode, thresholds=thresholds, table=table, versus=versus,
                                             human=human, sc_rate=args.sc_rate)
     if not args.json:

@@ -191,6 +191,7 @@ def _print_driver(report: dict) -> None:
 # ------------------------------------------------------------------------------------------------ all
 def _train_all(args) -> dict:
     from jaxrace.cli.progress import StopOnCtrlC
+    from jaxrace.cli.run_report import run_report_markdown
     from jaxrace.pipeline.train_all import train_all
 
     out = Path(args.out)
@@ -205,7 +206,7 @@ def _train_all(args) -> dict:
                                joint_preset_name="tiny" if args.preset == "tiny" else "default",
                                callbacks_for=lambda layer, folder: callbacks_for(args, layer, folder),
                                should_stop=stop.asked, figures=figures(), say=_say,
-                               stints=not getattr(args, "no_stints", False))
+                               stints=not getattr(args, "no_stints", False), report_text=run_report_markdown)
         except ResumeError as err:
             raise UsageError(f"--resume: {err}") from None
     if not args.json:

@@ -376,8 +376,9 @@ class DriverTrainer:
         `decide(side, env_state, key) -> (box (B,), service (B, 2) or None, side, record, env_state)` calls the
         stops (service: the stop's compound and fuel level; env_state: as given, or with a grid decision's set
         and load on a new episode's car) and whose
-        `observe(side, before, after, info, done) -> (side, record)` follows the race; its records come back
-        as a third trajectory (time-major) and `runner.side` carries its state."""
+        `observe(side, before, after, info, done) -> (side, record)` follows the race. Returns (runner, the
+        driver's trajectory, its stats, the strategist's records (time-major; {} without a strategist));
+        `runner.side` carries the strategist's state."""
         cfg = self.config
         params = runner.train_state.params
 
@@ -454,9 +455,7 @@ class DriverTrainer:
             step, init, None, cfg.num_steps)
         runner = runner.replace(env_state=env_state, obs=obs, done=done, carry=lstm, episode_return=ep_ret,
                                 side=side, key=key)
-        if strategist is not None:
-            return runner, traj, _summarise(stats), side_traj
-        return runner, traj, _summarise(stats)
+        return runner, traj, _summarise(stats), side_traj
 
     # ----------------------------------------------------------------------------------------- updates
     def _batch(self, runner_before: Runner, runner_after: Runner, traj: Transition):
@@ -516,7 +515,7 @@ class DriverTrainer:
 
         def one_update(runner: Runner, env_params, profiles, beta):
             before = runner
-            runner, traj, stats = self._rollout(runner, env_params, profiles, beta, imitation)
+            runner, traj, stats, _ = self._rollout(runner, env_params, profiles, beta, imitation)
             batch = self._batch(before, runner, traj)
             key, k_upd = jax.random.split(runner.key)
             loss = self._imitation_loss if imitation else self._ppo_loss

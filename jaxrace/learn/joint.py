@@ -270,8 +270,7 @@ class JointTrainer(DriverTrainer):
                 runner, traj, stats, stream = self._rollout(runner, env_params, profiles, jnp.zeros(()), False,
                                                             strategist=self)
                 batch = self._batch(before, runner, traj)
-                # three keys, one unused: the committed joint run (experiments/pretrained/joint) drew them so
-                key, k_driver, _ = jax.random.split(runner.key, 3)
+                key, k_driver = jax.random.split(runner.key)
                 train_state, metrics = ppo.update(runner.train_state, batch, k_driver, self._ppo_loss, cfg.ppo)
                 side, pit_metrics = self._pit_update(runner.side, runner.env_state, stream, runner.update)
                 runner = runner.replace(train_state=train_state, side=side, key=key, update=runner.update + 1)

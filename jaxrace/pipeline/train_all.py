@@ -18,8 +18,8 @@ from jaxrace.learn.presets import joint_on_driver, joint_preset, pit_preset
 from jaxrace.pipeline.driver import train_driver
 from jaxrace.pipeline.joint import train_joint
 from jaxrace.pipeline.pit import train_pit
-from jaxrace.race import hierarchical
-from jaxrace.race.calibrate import DEFAULT_FUEL, DEFAULT_TIRE, measure_table, write_table
+from jaxrace.race import pair_report
+from jaxrace.race.lap_table import DEFAULT_FUEL, DEFAULT_TIRE, measure_table, write_table
 
 RACE_SEED = 1000  # the held-out track of the 10-lap race report at the end of `train all`
 STINT_RACE_SEEDS = list(range(1000, 1005))  # the held-out tracks of the stint race's report
@@ -44,13 +44,15 @@ def _timed(stages: dict, name: str):
 
 def train_all(driver_config, out: Path, *, seed: int = 0, joint_preset_name: str = "default",
               reuse_driver: bool = False, driver_options: dict | None = None, callbacks_for=_no_callbacks,
-              should_stop=lambda: False, figures=None, say=lambda text: None, stints: bool = True) -> dict:
+              should_stop=lambda: False, figures=None, say=lambda text: None, stints: bool = True,
+              report_text=None) -> dict:
     """Every phase into `out` (driver files at the top, the joint pair in OUT/joint, the race in OUT/race, the
     stint race's pair and report in OUT/stints; stints False: not that; the wall time of each stage in
     OUT/stages.json and report.md).
     driver_options: train_driver's keywords (devices, eval and validation seeds, init_from, resume);
     callbacks_for(layer, folder): the progress callbacks of each training phase ("driver", "pit", "joint");
-    say(text): one line of progress news; figures: jaxrace.viz.Figures (or None: no plots, no GIF)."""
+    say(text): one line of progress news; figures: jaxrace.viz.Figures (or None: no plots, no GIF);
+    report_text(report) -> str: the run's report.md (a face renders it; None: no report.md)."""
     out = Path(out)
     stages = {}
     with _timed(stages, "driver"):
@@ -97,7 +99,8 @@ def train_all(driver_config, out: Path, *, seed: int = 0, joint_preset_name: str
         report["stints"] = stint_phase(out, driver_config, seed=seed, callbacks_for=callbacks_for,
                                        should_stop=should_stop, figures=figures, say=say,
                                        devices=(driver_options or {}).get("devices", 1), stages=stages)
-    atomic_write_text(out / "report.md", race_report_markdown(report))
+    if report_text is not None:
+        atomic_write_text(out / "report.md", report_text(report))
     atomic_write_text(out / "stages.json", json.dumps({"stage_wall_s": stages,
                                                        "total_s": round(sum(stages.values()), 1)}, indent=1) + "\n")
     return report
@@ -137,7 +140,7 @@ def stint_phase(out: Path, driver_config, *, seed: int = 0, callbacks_for=_no_ca
     race_dir = folder / "race"
     race_dir.mkdir(parents=True, exist_ok=True)
     with _timed(stages, "stint_race"):
-        report, _ = hierarchical.race_report(folder / "driver", folder / "pit", STINT_RACE_SEEDS, None,
+        report, _ = pair_report.race_report(folder / "driver", folder / "pit", STINT_RACE_SEEDS, None,
                                              out=race_dir, figures=figures)
     race = {**race_summary(report, race_dir), "finished": {e.name: e.finished for e in report.entries}}
     return {"driver": driver, "fit": {k: v for k, v in fit.items() if k != "params"}, "pit": pit, "race": race}
@@ -149,7 +152,7 @@ def race_phase(out: Path, *, driver: Path, pit: Path, versus: tuple | None = Non
     another (driver, pit) pair raced beside them; table: the lap table the baselines plan on."""
     race_dir = out / "race"
     race_dir.mkdir(parents=True, exist_ok=True)
-    report, text = hierarchical.race_report(driver, pit, [seed], 10, out=race_dir, gif=race_dir / "pit_lap.gif",
+    report, text = pair_report.race_report(driver, pit, [seed], 10, out=race_dir, gif=race_dir / "pit_lap.gif",
                                             figures=figures, table=table, versus=versus)
     return {**race_summary(report, race_dir), "targets": None if report.targets is None else report.targets.to_dict()}
 
@@ -160,83 +163,3 @@ def race_summary(report, race_dir: Path) -> dict:
     return {"dir": str(race_dir), "ranking": list(report.ranking),
             "t_total_s": {e.name: e.t_total_mean_s for e in report.entries},
             "text": (race_dir / "race.md").read_text()}
-
-
-def race_report_markdown(report: dict) -> str:
-    d, p = report["driver"], report["pit"]
-    t = p["t_total"]
-
-    def fmt(x, spec=".2f"):
-        return "n/a" if x is None else format(x, spec)
-
-    def race_line(name, race):
-        if not race:
-            return f"- {name}: not raced"
-        return (f"- {name}: laps completed {100 * race['completion_rate']:.1f} % ({race['crashes']} crashes in "
-                f"{race['tracks']} races of {race['laps_per_race']} laps), mean flying lap "
-                f"{fmt(race['mean_lap_time_s'])} s, limit {fmt(race['limit_lap_time_s'])} s, "
-                f"ratio {fmt(race['lap_time_ratio'], '.3f')}")
-
-    seeds = (d.get("race") or {}).get("seeds")
-    chosen = (d.get("selection") or {}).get("chosen", "driver")
-    lines = [
-        "# jaxrace run report",
-        "",
-        "## Driver (CNN-LSTM from pixels)",
-        f"- {d['updates']} updates, {d['decisions']:,} decisions (action repeat {d['action_repeat']}), "
-        f"{fmt(d['decisions_per_s'], ',.0f')} decisions/s, compile {d['compile_s']:.1f} s, "
-        f"train {d['train_s']:.0f} s",
-        f"- held-out track seeds {seeds}, greedy policy:",
-    ]
-    if d.get("selection"):
-        lines += [
-            race_line(f"driver.npz (= {chosen}, chosen on validation tracks)", d.get("race")),
-            race_line("candidate: after imitation (DAgger) only", d.get("race_driver_imitation")),
-            race_line("candidate: imitation, then PPO", d.get("race_driver_ppo")),
-        ]
-    else:
-        lines.append(race_line("driver.npz", d.get("race")))
-    lines += [
-        "",
-        "## Strategist (PPO MLP), 10-lap race on the lap table " + report["lap_table"],
-        f"- T_total learned {t['learned']:.2f} s | DP optimum {t['dp_optimal']:.2f} s | best threshold "
-        f"{t['best_threshold']:.2f} s | never pit {t['never_pit']:.2f} s",
-        f"- gap to DP {100 * p['gap_to_dp']:.3f} %, DP plan (1 = box) {p['plans']['dp_optimal']}",
-        "",
-        "Training curves: `curve.png` (driver), `reward_curves.png` (reward per update and cumulative, both layers).",
-        "",
-    ]
-    stages = report.get("stage_wall_s")
-    if stages:
-        lines += ["Wall time by stage: " + ", ".join(f"{name} {seconds / 60:.1f} min" for name, seconds in
-                                                     stages.items()) + f" (total {sum(stages.values()) / 60:.1f} min)",
-                  ""]
-    joint = report.get("joint")
-    if joint:
-        lines += ["## Both layers trained together (`joint/`), warm-started from the two above",
-                  f"- {joint['updates']} updates, {fmt(joint['decisions_per_s'], ',.0f')} decisions/s, "
-                  f"{joint['strategist_calls']:.0f} strategist calls, {joint['pit_stops']:.0f} stops, "
-                  f"{joint['dnfs']:.0f} DNFs in training", ""]
-    race = report.get("race")
-    if race:
-        who = "the joint pair, beside the pair trained apart (versus)" if joint else "the run's driver and strategist"
-        lines += [f"## Both layers racing: 10-lap race in the full environment (`race/`), {who}", "",
-                  race["text"].split("\n", 2)[-1].strip(), "",
-                  "Plots: `race/race_lap_times.png`, `race/race_resources.png`; GIF: `race/pit_lap.gif`.", ""]
-    stints = report.get("stints")
-    if stints and stints.get("skipped"):
-        lines += ["## The stint race (`stints/`)", f"- not raced: {stints['skipped']}", ""]
-    elif stints:
-        sp, fit = stints["pit"], stints["fit"]
-        st = sp["t_total"]
-        lines += ["## The stint race (`stints/`): compounds, fuel load, safety cars",
-                  "- the driver fine-tuned on every compound with safety-car laps: "
-                  + race_line("held out", stints["driver"].get("race"))[2:],
-                  f"- the race fitted to it: {fit['tank_laps']}-lap tank, fit RMS "
-                  f"{', '.join(f'{c} {v:.2f} s' for c, v in fit['rms_s'].items())}",
-                  f"- the stint strategist on 1,000 sampled races: T_total {st['learned']:.2f} s, expectimax "
-                  f"{st['expectimax']:.2f} s ({100 * sp['gap_to_expectimax']:+.2f} %), best fixed rule "
-                  f"{st['best_fixed_rule']:.2f} s, open-loop plan {st['open_loop_plan']:.2f} s, hindsight "
-                  f"{st['hindsight']:.2f} s", "",
-                  stints["race"]["text"].split("\n", 2)[-1].strip(), ""]
-    return "\n".join(lines)

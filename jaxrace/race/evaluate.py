@@ -25,7 +25,7 @@ from jaxrace.learn.artifacts import driver_actor, load_driver, saved_camera, sav
 from jaxrace.learn.distributions import squashed_gaussian
 from jaxrace.learn.networks import DriverActor, ResetLSTM, box_state_input, to_env_action
 from jaxrace.race.blocks import in_blocks
-from jaxrace.sim import calibrate, expert, reference, resources
+from jaxrace.sim import expert, lap_timing, reference, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.wrappers import ActionRepeat
@@ -232,7 +232,7 @@ def race_expert(env: RaceEnv, params, track, *, laps: int, decisions: int, exper
     if expert_env is None:
         expert_env = RaceEnv(dataclasses.replace(env.config, frame_size=0, steer_grip=0.0))
     expert_params = params.replace(car=params.car.replace(steer_grip=expert_env.config.steer_grip))
-    act, carry = calibrate.expert_policy(expert_params, expert.speed_profile(track, expert_params),
+    act, carry = lap_timing.expert_policy(expert_params, expert.speed_profile(track, expert_params),
                                          env.config.resource_mode)
     _, lap_times, path = drive(expert_env, act, carry, expert_params, track, laps=laps, repeat=1, decisions=decisions,
                                safety_car=safety_car)

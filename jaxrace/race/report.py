@@ -19,9 +19,9 @@ import numpy as np
 
 from jaxrace.learn.artifacts import load_driver, saved_camera, saved_track_config
 from jaxrace.learn.networks import PitMLP
-from jaxrace.race import evaluate, hierarchy
+from jaxrace.race import evaluate, full_race
 from jaxrace.race.blocks import by_track_and_entry, in_blocks, track_by_entry
-from jaxrace.race.hierarchy import PitStrategy
+from jaxrace.race.full_race import PitStrategy
 from jaxrace.sim import render, strategy
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.resources import COMPOUNDS
@@ -149,12 +149,12 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
                                 in_axes=(0, None)))
         return jnp.asarray(in_blocks(plan, np.asarray(pool.length) / table_length_m, table))
     out = {}
-    for kind in hierarchy.DRIVERS:
+    for kind in full_race.DRIVERS:
         group = [e for e in entries if e.driver == kind]
         if not group:
             continue
         # one strategist per (track, entry): most are the same on every track, per-track DP plans are not
-        strategies = hierarchy.stack([e.strategy for e in group])
+        strategies = full_race.stack([e.strategy for e in group])
         strategies = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (len(seeds),) + x.shape), strategies)
         for j, e in enumerate(group):
             if e.per_track:
@@ -162,7 +162,7 @@ def race_entries(entries: list[Entry], seeds, *, track_cfg, mode: str, laps: int
                 strategies = strategies.replace(plan=strategies.plan.at[:, j].set(plans))
         env, repeat, params = kind_env(kind, pool, track_cfg, mode, driver_env, sc_rate=sc_rate)
         table = driver_table if kind == "learned" else expert_table
-        race = hierarchy.make_race(
+        race = full_race.make_race(
             env, (kind,), laps=laps, repeat=repeat, actor=actor if kind == "learned" else None,
             pit_net=pit_net, pit_obs_dim=pit_obs_dim,
             max_decisions=max_decisions_for(laps, table, float(params.race.dt), repeat),
@@ -549,13 +549,13 @@ def race_grid(seed: int, laps: int, cars: int, *, track_cfg, mode: str, actor, a
     env = race_env(track_cfg, mode, driver_env, cars=cars)
     params = env.default_params()
     repeat = driver_env["action_repeat"]
-    race = hierarchy.make_race(
+    race = full_race.make_race(
         env, tuple(e.driver for e in entries), laps=laps, repeat=repeat, actor=actor, pit_net=pit_net,
         pit_obs_dim=pit_obs_dim, max_decisions=max_decisions_for(laps, driver_table, float(params.race.dt), repeat),
         trace_every=max(1, round(TRACE_SECONDS / (float(params.race.dt) * repeat))),
     )
     track = evaluate.raced_track(seed, track_cfg)
-    strategies = hierarchy.stack([e.strategy for e in entries])
+    strategies = full_race.stack([e.strategy for e in entries])
     log = jax.tree_util.tree_map(np.asarray, jax.jit(race)(track, params, strategies, actor_params, pit_params))
     finish = [float(log.race_time[c]) if log.finished[c] else None for c in range(cars)]
     winner = min((t for t in finish if t is not None), default=None)
@@ -570,7 +570,7 @@ def race_grid(seed: int, laps: int, cars: int, *, track_cfg, mode: str, actor, a
     return GridReport(seed=seed, laps=laps, cars=cars, entries=tuple(sorted(rows, key=lambda r: r.position)))
 
 
-def car_view(log: hierarchy.RaceLog, c: int) -> hierarchy.RaceLog:
+def car_view(log: full_race.RaceLog, c: int) -> full_race.RaceLog:
     """Car c of one race, shaped as (1 track, 1 entry, 1 car, ...) like the logs race_record reads."""
     per_car = {f.name: getattr(log, f.name)[c][None, None, None] for f in dataclasses.fields(log)
                if f.name not in ("decisions", "trace", "snapshots")}

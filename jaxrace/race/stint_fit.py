@@ -1,5 +1,5 @@
 """The stint race (sim.stints) fitted to the full environment: one lap table per tyre compound, measured with
-the scripted expert or a driver export (race.calibrate), and the stint model's lap-time, wear and fuel terms
+the scripted expert or a driver export (race.lap_table), and the stint model's lap-time, wear and fuel terms
 fitted to them by least squares; the stop and safety-car terms come from the full env's race parameters.
 
 The stint model is simpler than the physics it stands for, so the fit says how far it is off (RMS and worst
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxrace.errors import ConfigError, MeasurementError
-from jaxrace.race import calibrate as lap_tables
+from jaxrace.race import lap_table as lap_tables
 from jaxrace.sim import expert, stints
 from jaxrace.sim import track as track_lib
 from jaxrace.sim.env import EnvConfig, RaceEnv

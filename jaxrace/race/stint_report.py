@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxrace.race import hierarchy
+from jaxrace.race import full_race
 from jaxrace.race import report as race_eval
 from jaxrace.race.blocks import by_track_and_entry, in_blocks, track_by_entry
 from jaxrace.sim import pit_wall, stints
@@ -49,7 +49,7 @@ class StintStrategist:
 
 
 def make_policy(pit_net, stint: stints.StintConfig, params: stints.StintParams):
-    """stint_policy(strategist_and_mlp, obs, state) -> action for hierarchy.make_race: every kind's action is
+    """stint_policy(strategist_and_mlp, obs, state) -> action for full_race.make_race: every kind's action is
     computed (all cheap) and the strategist's kind picks one."""
 
     def policy(inputs, obs, state):
@@ -83,7 +83,7 @@ def lineup(stint: stints.StintConfig, params: stints.StintParams):
         return StintStrategist(kind=jnp.asarray(kind), grid_action=optimum.grid_action, actions=optimum.actions,
                                rule=rule, plan=plan, window=jnp.asarray(window))
 
-    never = hierarchy.PitStrategy.never(stint.race_laps)  # unused: the stint policy decides
+    never = full_race.PitStrategy.never(stint.race_laps)  # unused: the stint policy decides
     plan_text = R.describe_plan(search.best, stint)
     entry = race_eval.Entry
     return [
@@ -112,18 +112,18 @@ def race_entries(pairs, seeds, *, track_cfg, mode: str, laps: int, actor, actor_
     sc_keys = race_eval.sc_keys(seeds)
     policy = make_policy(pit_net, stint, params)
     out = {}
-    for kind in hierarchy.DRIVERS:
+    for kind in full_race.DRIVERS:
         group = [s for e, s in pairs if e.driver == kind]
         if not group:
             continue
         strategists = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *group)
         env, repeat, env_params = race_eval.kind_env(kind, pool, track_cfg, mode, driver_env, **race_fields)
         decisions = int(max_decisions * (driver_env["action_repeat"] if kind == "expert" else 1))
-        race = hierarchy.make_race(env, (kind,), laps=laps, repeat=repeat, actor=actor if kind == "learned" else None,
+        race = full_race.make_race(env, (kind,), laps=laps, repeat=repeat, actor=actor if kind == "learned" else None,
                                    max_decisions=decisions, stint=stint, stint_policy=policy,
                                    trace_every=max(1, round(race_eval.TRACE_SECONDS
                                                             / (float(env_params.race.dt) * repeat))))
-        never = jax.tree_util.tree_map(lambda x: x[None], hierarchy.PitStrategy.never(laps))
+        never = jax.tree_util.tree_map(lambda x: x[None], full_race.PitStrategy.never(laps))
 
         def one(race_of, env_params, actor_params, mlp, race=race, never=never):
             track, i, key, strat = race_of
@@ -138,7 +138,7 @@ def race_entries(pairs, seeds, *, track_cfg, mode: str, laps: int, actor, actor_
     return out
 
 
-LANE_DRIVING_S = 2.1  # the pit lane's driving loss measured on the full env (race.calibrate's pit_loss)
+LANE_DRIVING_S = 2.1  # the pit lane's driving loss measured on the full env (race.lap_table's pit_loss)
 
 
 def env_race(params: stints.StintParams, stint: stints.StintConfig, fit_race: dict | None = None) -> dict:
@@ -158,7 +158,7 @@ def env_race(params: stints.StintParams, stint: stints.StintConfig, fit_race: di
 
 def stint_report(pair, pit_stem, seeds, laps: int | None, *, mode: str = "physical",
                  sc_rate: float | None = None, fit_race: dict | None = None) -> race_eval.RaceReport:
-    """The single-car report of a driver and a stint strategist (pair: race.hierarchical.load_pair's). laps:
+    """The single-car report of a driver and a stint strategist (pair: race.pair_report.load_pair's). laps:
     the strategist's race's (None: that). sc_rate: the safety car's rate on track (None: the model's).
     fit_race: the full env's race of a fitted model (None: what the export records, race.stint_fit)."""
     import time

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 
 class Figures:
-    """The figures of a run, drawn where the library asks for them (jaxrace.pipeline, jaxrace.race.hierarchical)."""
+    """The figures of a run, drawn where the library asks for them (jaxrace.pipeline, jaxrace.race.pair_report)."""
 
     def training_curve(self, path, history: list[dict]) -> None:
         from jaxrace.viz.plots import write_training_curve

@@ -11,9 +11,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxrace.race import evaluate, hierarchy
+from jaxrace.race import evaluate, full_race
 from jaxrace.race import report as race_eval
-from jaxrace.race.hierarchy import PitStrategy
+from jaxrace.race.full_race import PitStrategy
 from jaxrace.sim import render
 from jaxrace.sim.resources import COMPOUNDS
 
@@ -37,7 +37,7 @@ def write_pit_lap_gif(path: Path, seed: int, laps: int, *, track_cfg, mode, acto
     repeat = driver_env["action_repeat"]
     if max_decisions is None:
         max_decisions = race_eval.max_decisions_for(laps, driver_table, float(params.race.dt), repeat)
-    race = hierarchy.make_race(env, ("learned",), laps=laps, repeat=repeat, actor=actor, pit_net=pit_net,
+    race = full_race.make_race(env, ("learned",), laps=laps, repeat=repeat, actor=actor, pit_net=pit_net,
                                pit_obs_dim=pit_obs_dim, max_decisions=max_decisions, snapshots=max_frames * EVERY,
                                stint=stint, stint_policy=stint_policy)
     track = evaluate.raced_track(seed, track_cfg)

@@ -2,6 +2,7 @@
 
 import pytest
 
+from jaxrace.cli.run_report import run_report_markdown
 from jaxrace.pipeline import train_all
 
 
@@ -21,6 +22,6 @@ def test_the_report_says_how_long_each_stage_took():
               "train_s": 10.0, "race": race | {"seeds": [1000, 1019]}}
     pit = {"t_total": {"learned": 300.0, "dp_optimal": 300.0, "best_threshold": 301.0, "never_pit": 310.0},
            "gap_to_dp": 0.0, "plans": {"dp_optimal": [0] * 10}}
-    text = train_all.race_report_markdown({"driver": driver, "lap_table": "expert", "pit": pit,
-                                           "stage_wall_s": {"driver": 1800.0, "lap_table": 120.0, "pit": 60.0}})
+    text = run_report_markdown({"driver": driver, "lap_table": "expert", "pit": pit,
+                                "stage_wall_s": {"driver": 1800.0, "lap_table": 120.0, "pit": 60.0}})
     assert "Wall time by stage: driver 30.0 min, lap_table 2.0 min, pit 1.0 min (total 33.0 min)" in text

@@ -53,7 +53,7 @@ def test_a_race_is_the_same_in_every_place_of_a_block():
     vectorised loops leave the last lanes to a scalar epilogue, which rounds otherwise: on an AVX-512 host the
     last 8 places differed here (experiments/results/race_blocks/)."""
     from jaxrace.race import report
-    from jaxrace.race.hierarchy import PitStrategy
+    from jaxrace.race.full_race import PitStrategy
     from jaxrace.sim import strategy
 
     table = strategy.default_lap_table()

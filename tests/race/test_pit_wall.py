@@ -1,4 +1,4 @@
-"""A stint strategist on track (sim.pit_wall through race.hierarchy): the grid's set and load, a stop's
+"""A stint strategist on track (sim.pit_wall through race.full_race): the grid's set and load, a stop's
 compound and fill, the pit wall's half-laps and the safety car, on the scripted expert (no frames: cheap)."""
 
 import dataclasses
@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrace.race import evaluate, hierarchy
-from jaxrace.race.hierarchy import PitStrategy
+from jaxrace.race import evaluate, full_race
+from jaxrace.race.full_race import PitStrategy
 from jaxrace.sim import pit_wall, stints
 from jaxrace.sim import stint_references as R
 from jaxrace.sim.env import EnvConfig, RaceEnv
@@ -26,7 +26,7 @@ SOFT, MEDIUM, HARD = range(3)
 
 def plan_race(plan, sc_rate=0.0, sc_window=0):
     policy = lambda plan, obs, state: R.plan_policy(plan, STINT, sc_window)(obs, state)  # noqa: E731
-    race = hierarchy.make_race(ENV, ("expert",), laps=LAPS, repeat=2, max_decisions=8000, trace_every=5,
+    race = full_race.make_race(ENV, ("expert",), laps=LAPS, repeat=2, max_decisions=8000, trace_every=5,
                                stint=STINT, stint_policy=policy)
     params = PARAMS.replace(race=dataclasses.replace(PARAMS.race, sc_rate=sc_rate))
     never = jax.tree_util.tree_map(lambda x: x[None], PitStrategy.never(LAPS))

@@ -186,10 +186,10 @@ def test_a_track_races_the_same_alone_and_among_others(exports):
     import numpy as np
 
     from jaxrace.learn.artifacts import saved_track_config
-    from jaxrace.race import hierarchical, report
+    from jaxrace.race import pair_report, report
 
-    pair = hierarchical.load_pair(exports / "driver", exports / "pit")
-    tables = hierarchical.resolve_tables(None, exports / "pit", "physical")
+    pair = pair_report.load_pair(exports / "driver", exports / "pit")
+    tables = pair_report.resolve_tables(None, exports / "pit", "physical")
     entries = report.lineup(2, tables.driver, tables.expert, learned_pit=True, thresholds=(0.3,))
 
     def logs(seeds):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxrace.race import evaluate
-from jaxrace.sim import calibrate, expert
+from jaxrace.sim import expert, lap_timing
 from jaxrace.sim import track as tracks
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
@@ -23,7 +23,7 @@ def laps():
     @jax.jit
     def measure(pool):
         def one(track):
-            lap = functools.partial(calibrate.out_lap_then_flying_lap, ENV, PARAMS, track)
+            lap = functools.partial(lap_timing.out_lap_then_flying_lap, ENV, PARAMS, track)
             return {
                 "fresh": lap(0.5, 1.0),
                 "worn": lap(0.5, 0.3),
@@ -65,8 +65,8 @@ def test_the_measured_lap_is_the_race_s_second_lap():
 
     @jax.jit
     def both(track):
-        measured = calibrate.out_lap_then_flying_lap(ENV, PARAMS, track, 1.0, 1.0)
-        act, carry = calibrate.expert_policy(PARAMS, expert.speed_profile(track, PARAMS))
+        measured = lap_timing.out_lap_then_flying_lap(ENV, PARAMS, track, 1.0, 1.0)
+        act, carry = lap_timing.expert_policy(PARAMS, expert.speed_profile(track, PARAMS))
         _, lap_times, _ = evaluate.drive(ENV, act, carry, PARAMS, track, laps=3, repeat=1, decisions=6000)
         return measured["lap_time"], lap_times[1]
 
@@ -81,8 +81,8 @@ def test_a_lap_table_starts_where_a_run_up_fails():
     params = env.default_params()
     pool = tracks.generate_pool(jax.random.PRNGKey(1000), 8, env.config.track)
     track = jax.tree_util.tree_map(lambda x: x[4], pool)
-    run_up = jax.jit(lambda t: calibrate.flying_lap(env, params, t, 1.0, 1.0))(track)
-    grid = jax.jit(lambda t: calibrate.out_lap_then_flying_lap(env, params, t, 1.0, 1.0))(track)
+    run_up = jax.jit(lambda t: lap_timing.flying_lap(env, params, t, 1.0, 1.0))(track)
+    grid = jax.jit(lambda t: lap_timing.out_lap_then_flying_lap(env, params, t, 1.0, 1.0))(track)
     assert not bool(run_up["completed"])
     assert bool(grid["completed"]) and np.isfinite(float(grid["lap_time"]))
 
@@ -95,7 +95,7 @@ def test_a_race_stopped_when_it_is_over_is_the_race_run_for_the_whole_allowance(
 
     def race(decisions):
         def one(track):
-            act, carry = calibrate.expert_policy(PARAMS, expert.speed_profile(track, PARAMS))
+            act, carry = lap_timing.expert_policy(PARAMS, expert.speed_profile(track, PARAMS))
             state, lap_times, path = evaluate.drive(ENV, act, carry, PARAMS, track, laps=2, repeat=1,
                                                     decisions=decisions)
             return state.race.progress, state.race.race_time, lap_times, path

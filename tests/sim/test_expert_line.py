@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxrace.race.evaluate import held_out_track
-from jaxrace.sim import calibrate, expert, reference
+from jaxrace.sim import expert, lap_timing, reference
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
 ENV = RaceEnv(EnvConfig(num_cars=1, frame_size=0))
@@ -20,9 +20,9 @@ def laps():
     def run(seed):
         track = held_out_track(seed, ENV.config.track)
         line = expert.racing_line(track, PARAMS, reference.min_curvature_offsets(track))
-        centre = calibrate.flying_lap(ENV, PARAMS, track, 1.0, 1.0)
-        placed = calibrate.place_before_line(ENV, track, PARAMS, line=line)
-        fast = calibrate.flying_lap(ENV, PARAMS, track, 1.0, 1.0, placed=placed)
+        centre = lap_timing.flying_lap(ENV, PARAMS, track, 1.0, 1.0)
+        placed = lap_timing.place_before_line(ENV, track, PARAMS, line=line)
+        fast = lap_timing.flying_lap(ENV, PARAMS, track, 1.0, 1.0, placed=placed)
         limit = reference.limit_lap_times(track, PARAMS, min_time_steps=0)["min_curvature"]
         return centre, fast, limit
 
@@ -40,7 +40,7 @@ def test_placing_on_a_line_puts_the_car_on_it_pointing_along_it():
     track = held_out_track(1003, ENV.config.track)
     offsets = jnp.full((track.num_points,), 2.0)  # a line 2 m left of the centreline
     line = expert.Line(offsets=offsets, speed=jnp.full((track.num_points,), 10.0))
-    state, profile = calibrate.place_before_line(ENV, track, PARAMS, line=line)
+    state, profile = lap_timing.place_before_line(ENV, track, PARAMS, line=line)
     assert profile is line and float(state.car.speed[0]) == pytest.approx(10.0)
     assert float(state.race.lateral[0]) == pytest.approx(2.0, abs=0.05)
 

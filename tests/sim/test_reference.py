@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, lsq_linear
 
-from jaxrace.sim import calibrate, reference, resources
+from jaxrace.sim import lap_timing, reference, resources
 from jaxrace.sim import track as tracks
 from jaxrace.sim.car import GRAVITY
 from jaxrace.sim.env import EnvConfig, RaceEnv
@@ -57,7 +57,7 @@ def test_braking_counts_rolling_resistance():
 def generated():
     pool = tracks.generate_pool(jax.random.PRNGKey(42), 4, ENV.config.track)
     lines = jax.jit(jax.vmap(lambda t: reference.limit_lines(t, PARAMS, min_time_steps=MIN_TIME_STEPS)))(pool)
-    expert = jax.jit(jax.vmap(lambda t: calibrate.flying_lap(ENV, PARAMS, t, 1.0, 1.0)))(pool)
+    expert = jax.jit(jax.vmap(lambda t: lap_timing.flying_lap(ENV, PARAMS, t, 1.0, 1.0)))(pool)
     times, offsets = jax.tree_util.tree_map(np.asarray, lines)
     return pool, times, jax.tree_util.tree_map(np.asarray, expert), offsets
 

@@ -1,4 +1,4 @@
-"""The two layers together in the full env (jaxrace.race.hierarchy): strategist calls, pit service, the lap log and
+"""The two layers together in the full env (jaxrace.race.full_race): strategist calls, pit service, the lap log and
 T_total bookkeeping, on the scripted expert (no frames, so it is cheap)."""
 
 import jax
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from jaxrace.learn.networks import PitMLP
-from jaxrace.race import evaluate, hierarchy
+from jaxrace.race import evaluate, full_race
 from jaxrace.race import report as race_eval
-from jaxrace.race.hierarchy import PitStrategy
+from jaxrace.race.full_race import PitStrategy
 from jaxrace.sim import strategy
 from jaxrace.sim.env import EnvConfig, RaceEnv
 from jaxrace.sim.track import TrackConfig
@@ -22,8 +22,8 @@ TRACK = evaluate.held_out_track(1001, TrackConfig())
 
 @pytest.fixture(scope="module")
 def expert_races():
-    race = hierarchy.make_race(ENV, ("expert",), laps=LAPS, repeat=2, max_decisions=3000, trace_every=5)
-    strategies = hierarchy.stack([
+    race = full_race.make_race(ENV, ("expert",), laps=LAPS, repeat=2, max_decisions=3000, trace_every=5)
+    strategies = full_race.stack([
         PitStrategy.fixed_plan([0, 1, 0]),  # box on lap 2
         PitStrategy.never(LAPS),
         PitStrategy.threshold(1.01, LAPS),  # always below: box every lap
@@ -64,7 +64,7 @@ def test_thresholds_and_never(expert_races):
 def test_a_crawling_car_is_timed_out_after_its_first_lap_s_share_of_the_allowance():
     # the expert at a tenth of its pace cannot complete a lap in 200 decisions (the lap's share of 600): the race
     # ends there, not after all 600
-    race = hierarchy.make_race(ENV, ("expert",), laps=3, repeat=2, max_decisions=600, trace_every=5, expert_pace=0.1)
+    race = full_race.make_race(ENV, ("expert",), laps=3, repeat=2, max_decisions=600, trace_every=5, expert_pace=0.1)
     log = jax.jit(lambda: race(TRACK, PARAMS, jax.tree_util.tree_map(lambda x: x[None], PitStrategy.never(3))))()
     assert race_eval.outcome(jax.tree_util.tree_map(lambda x: np.asarray(x)[None, None], log), 0, 0) == "timed out"
     assert int(log.laps_done[0]) == 0 and 200 <= int(log.decisions) < 205
@@ -83,18 +83,18 @@ def test_box_decision_per_kind():
     ]
     for single, expected in kinds:
         strat = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 3), single)
-        assert hierarchy.box_decision(strat, obs, laps_done, net, params).tolist() == expected
+        assert full_race.box_decision(strat, obs, laps_done, net, params).tolist() == expected
     learned = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 3), PitStrategy.learned(3))
     logits, _ = net.apply(params, obs)
-    assert hierarchy.box_decision(learned, obs, laps_done, net, params).tolist() == \
+    assert full_race.box_decision(learned, obs, laps_done, net, params).tolist() == \
         (jnp.argmax(logits, -1) == 1).tolist()
 
 
 def test_make_race_rejects_bad_drivers():
     with pytest.raises(ValueError, match="drivers"):
-        hierarchy.make_race(ENV, ("expert", "expert"), laps=2, repeat=1, max_decisions=10)
+        full_race.make_race(ENV, ("expert", "expert"), laps=2, repeat=1, max_decisions=10)
     with pytest.raises(ValueError, match="frames"):
-        hierarchy.make_race(ENV, ("learned",), laps=2, repeat=1, max_decisions=10, actor=object())
+        full_race.make_race(ENV, ("learned",), laps=2, repeat=1, max_decisions=10, actor=object())
 
 
 def test_lineup_uses_the_tables_plans():
@@ -136,10 +136,10 @@ def test_behind_the_safety_car_the_lap_table_strategist_reads_the_last_green_lap
     held = jnp.zeros((1, 3))
     race = lambda lap: SimpleNamespace(laps_done=jnp.asarray([lap]), sc_start=jnp.asarray([3]),  # noqa: E731
                                        sc_end=jnp.asarray([5]))
-    obs, held = hierarchy.green_rates(green, held, race(2), jnp.asarray([True]))
+    obs, held = full_race.green_rates(green, held, race(2), jnp.asarray([True]))
     np.testing.assert_allclose(obs, green)
-    obs, held = hierarchy.green_rates(crawl, held, race(3), jnp.asarray([True]))
+    obs, held = full_race.green_rates(crawl, held, race(3), jnp.asarray([True]))
     np.testing.assert_allclose(obs[0, :3], crawl[0, :3])  # the levels are the car's own
     np.testing.assert_allclose(obs[0, 3:], green[0, 3:])  # the lap's rates and pace: the last green lap's
-    obs, _ = hierarchy.green_rates(crawl, held, race(5), jnp.asarray([True]))  # it has gone in
+    obs, _ = full_race.green_rates(crawl, held, race(5), jnp.asarray([True]))  # it has gone in
     np.testing.assert_allclose(obs, crawl)

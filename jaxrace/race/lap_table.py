@@ -1,7 +1,7 @@
 """The lap table the strategist plans over, measured on the full environment.
 
 Flying laps (lap 2 of a race from the grid) of the scripted expert (or of a driver export) over a (fuel x tire)
-grid of start levels, averaged over a pool of procedural tracks (jaxrace.sim.calibrate does the measuring). The
+grid of start levels, averaged over a pool of procedural tracks (jaxrace.sim.lap_timing does the measuring). The
 JSON it writes is what `jaxrace train pit --table` reads; the packaged default (jaxrace/data/lap_table_expert.json)
 was written so.
 """
@@ -20,7 +20,7 @@ from jaxrace.io import export
 from jaxrace.io.files import atomic_write_text
 from jaxrace.learn.artifacts import load_driver, saved_camera
 from jaxrace.race import evaluate
-from jaxrace.sim import calibrate, resources, strategy
+from jaxrace.sim import lap_timing, resources, strategy
 from jaxrace.sim import track as track_lib
 from jaxrace.sim.env import EnvConfig, RaceEnv
 
@@ -46,7 +46,7 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
     params = params.replace(resources=params.resources.replace(start_compound=fitted))
     pool = track_lib.generate_pool(jax.random.PRNGKey(seed), tracks, env.config.track)
     start = time.perf_counter()
-    measure = jax.jit(lambda pool: calibrate.measure_lap_grid(env, params, pool, fuel_grid, tire_grid,
+    measure = jax.jit(lambda pool: lap_timing.measure_lap_grid(env, params, pool, fuel_grid, tire_grid,
                                                               make_policy=make_policy, repeat=repeat))
     grid = jax.tree_util.tree_map(np.asarray, measure(pool))
     pit_loss_source = "measured"
@@ -56,7 +56,7 @@ def measure_table(fuel_grid, tire_grid, *, tracks: int = 8, seed: int = 1000, mo
         expert_env = RaceEnv(EnvConfig(resource_mode=mode))
         expert_params = expert_env.default_params(**(race_overrides or {}))
         expert_params = expert_params.replace(resources=expert_params.resources.replace(start_compound=fitted))
-        stop = jax.jit(lambda pool: calibrate.measure_lap_grid(expert_env, expert_params, pool, [0.5, 1.0],
+        stop = jax.jit(lambda pool: lap_timing.measure_lap_grid(expert_env, expert_params, pool, [0.5, 1.0],
                                                                [0.5, 1.0])["pit_loss"])
         grid["pit_loss"] = np.asarray(stop(pool))
         pit_loss_source = "expert (the driver completed no lap with a stop)"

@@ -23,7 +23,7 @@ from jaxrace.learn.artifacts import (
     saved_track_config,
 )
 from jaxrace.race import report as race_eval
-from jaxrace.race.hierarchy import PitStrategy
+from jaxrace.race.full_race import PitStrategy
 from jaxrace.sim import strategy
 
 VERSUS = "versus: other driver + strategist"
