@@ -79,6 +79,12 @@ def _add_train(sub) -> None:
     p.add_argument("--tensorboard", default=None, metavar="DIR",
                    help="also write TensorBoard event files of every chunk to DIR/LAYER (the tensorboard extra)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="apply a config file over the preset: TOML (as `jaxrace config show` prints) or a run's "
+                   "train.json (reruns its config)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="set any config field by its dotted name, after the preset, --config and the flags (e.g. "
+                   "--set ppo.clip_eps=0.1 --set teacher_line=min_curvature); `jaxrace config show PRESET` lists them")
     pit = p.add_argument_group("pit")
     pit.add_argument("--seeds", type=positive_int, default=8, help="strategist seeds trained at once (vmapped)")
     pit.add_argument("--reward", choices=["race_time", "paper", "paper_prose"], default=None,
@@ -206,6 +212,19 @@ def _add_train(sub) -> None:
     p.set_defaults(run="jaxrace.cli.train:run_train")
 
 
+def _add_config(sub) -> None:
+    p = sub.add_parser("config", help="show a preset's resolved config (every field `train --set` can set)")
+    p.add_argument("action", choices=["show"], help="show: print the config as TOML")
+    p.add_argument("preset", help="the preset's name (driver: default, racing, long, small, tiny; pit: stints, "
+                   "two-compounds, fast, paper; joint: default, tiny)")
+    p.add_argument("--layer", dest="config_layer", choices=["driver", "pit", "joint"], default="driver",
+                   help="whose preset (default: driver)")
+    p.add_argument("--config", default=None, metavar="FILE", help="apply a TOML file or a train.json first")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="then set fields")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line instead")
+    p.set_defaults(run="jaxrace.cli.config:run_config")
+
+
 def _add_race(sub) -> None:
     p = sub.add_parser(
         "race", help="race exported policies: with --pit the hierarchical 10-lap race report against baselines; "
@@ -303,6 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_bench(sub)
     _add_calibrate(sub)
+    _add_config(sub)
     _add_play(sub)
     _add_race(sub)
     _add_render(sub)

@@ -8,13 +8,13 @@ import sys
 from pathlib import Path
 
 from jaxrace.cli.args import UsageError, check_out_dir, export_stem, figures, parse_seeds
+from jaxrace.cli.config import STINT_PRESETS, configured, with_sets
 from jaxrace.errors import ResumeError  # the library's message names the file; the face adds the flag
 
 LAYERS = ("driver", "pit", "all", "joint")
 # stints (the default): the stint race (sim.stints), not the lap table; two-compounds: the same race with the
 # rule that a race must use two compounds (--two-compounds); fast, paper: the lap-table race
 PIT_PRESETS = ("stints", "two-compounds", "fast", "paper")
-STINT_PRESETS = ("stints", "two-compounds")
 DRIVER_POSTFIX = {"phase": ("phase", "s"), "sps": ("decisions_per_s", ".0f"), "ret": ("episode_return", ".1f"),
                   "laps": ("laps", ".0f"), "lap_s": ("lap_time", ".1f"), "crash": ("crash_rate", ".2f")}
 JOINT_POSTFIX = {"sps": ("decisions_per_s", ".0f"), "lap_s": ("lap_time", ".1f"), "calls": ("pit_decisions_sum", ".0f"),
@@ -119,13 +119,14 @@ DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_update
 def _driver_config(args):
     from jaxrace.learn.presets import driver_preset
 
-    config = driver_preset(args.preset)
+    config = configured(driver_preset(args.preset), args)
     given = {field: getattr(args, flag, None) for field, flag in DRIVER_FLAGS.items()}
     overrides = {field: value for field, value in given.items() if value is not None}
     try:
-        return dataclasses.replace(config, **overrides)
+        config = dataclasses.replace(config, **overrides)
     except ValueError as err:
         raise UsageError(str(err)) from None
+    return with_sets(config, args)
 
 
 def _check_resume(out: Path, resume: bool) -> None:
@@ -228,12 +229,13 @@ def _train_joint(args) -> dict:
     if not args.force and not resume and (out / "driver.npz").exists():
         raise UsageError(f"{out / 'driver.npz'} already exists (pass --force to replace it)")
     preset = args.preset or "default"
-    config = joint_preset(preset)
+    config = configured(joint_preset(preset), args)
     driver_overrides = {k: v for k, v in (("num_updates", args.updates), ("num_envs", args.envs)) if v is not None}
     try:
         config = dataclasses.replace(config, driver=dataclasses.replace(config.driver, **driver_overrides))
     except ValueError as err:
         raise UsageError(str(err)) from None
+    config = with_sets(config, args)
     if config.driver.num_updates < 1:
         raise UsageError("--updates must be >= 1 for joint training")
     driver_stem = export_stem(args.driver, "--driver") if args.driver else None
@@ -278,7 +280,7 @@ def _train_pit(args) -> dict:
     from jaxrace.learn.presets import pit_preset
     from jaxrace.pipeline.pit import train_pit
 
-    config = pit_preset(args.preset, args.reward)
+    config = configured(pit_preset(args.preset, args.reward), args)
     if args.updates is not None:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
@@ -290,6 +292,7 @@ def _train_pit(args) -> dict:
                 config = dataclasses.replace(config, env=dataclasses.replace(config.env, **{flag: value}))
             except ValueError as err:
                 raise UsageError(f"--{flag.replace('_', '-')}: {err}") from None
+    config = with_sets(config, args)
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
                        figures=figures()).to_dict()
@@ -326,11 +329,12 @@ def _train_stint_pit(args, out_dir: Path) -> dict:
     if args.sc_rate is not None:
         params = params.replace(sc_rate=jnp.asarray(args.sc_rate, jnp.float32))
         stints.validate(params)
-    config = stint_pit_preset(stint)
+    config = configured(stint_pit_preset(stint), args)
     if args.updates is not None:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
+    config = with_sets(config, args)
     result = train_stint_pit(out_dir, config, seeds=args.seeds, seed=args.seed, force=args.force,
                              callbacks=callbacks_for(args, "pit", out_dir), params=params,
                              devices=getattr(args, "devices", 1), env_race=env_race)

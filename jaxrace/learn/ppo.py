@@ -19,6 +19,8 @@ import optax
 from flax.training.train_state import TrainState
 from jax.flatten_util import ravel_pytree
 
+from jaxrace.errors import ConfigError
+
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
@@ -43,6 +45,21 @@ class PPOConfig:
     # the update partitions (one gradient all-reduce per step) instead of all-gathering the rollout. The
     # result depends on shuffle_blocks, never on D. 1 = one global shuffle.
     shuffle_blocks: int = 1
+
+    def __post_init__(self):
+        for name in ("learning_rate", "clip_eps", "max_grad_norm", "adam_eps"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"PPOConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("vf_coef", "ent_coef"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"PPOConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ConfigError(f"PPOConfig.gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma!r}, "
+                              f"{self.gae_lambda!r}")
+        for name in ("num_epochs", "num_minibatches", "shuffle_blocks"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"PPOConfig.{name} must be an integer >= 1, got {value!r}")
 
 
 # --------------------------------------------------------------------------------------------------- GAE

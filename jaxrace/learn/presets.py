@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
+import tomllib
 
 from jaxrace.errors import ConfigError
-from jaxrace.learn import joint, ppo
+from jaxrace.learn import joint, overrides, ppo
 from jaxrace.learn.driver import DriverConfig
 from jaxrace.learn.pit import PAPER_PPO, PitTrainConfig
 from jaxrace.sim.stints import StintConfig
@@ -18,35 +20,21 @@ CENSUS_SEEDS = range(2000, 2200)  # the selection's crash census (3-lap races), 
 PIT_PRESETS = ("fast", "paper")
 
 
+def _preset_fields(layer: str, name: str) -> dict:
+    """The fields a preset file (jaxrace/data/presets/LAYER/NAME.toml) sets over its base."""
+    path = importlib.resources.files("jaxrace.data").joinpath("presets", layer, f"{name}.toml")
+    return tomllib.loads(path.read_text())
+
+
 def driver_preset(name: str) -> DriverConfig:
-    """default: the centreline driver; racing: taught on the min-curvature line, with speed-sensitive steering,
-    a gentler braking plan, a wide camera with the car low in the frame (it sees ~88 m ahead) and a teacher that
-    plans no faster than it can slow within 80 m, starts anywhere on the lap (some well below racing speed, as
-    out of the grid or the pit lane), rare stop requests, and a quarter of its episodes with a safety-car lap to
-    keep the delta on, and cautious pedals (imitated at their 0.75 expectile, on an imitation rate decayed to
-    3e-5) against the under-braking that crashes a student at corner exit (experiments/results/driver_camera/,
-    make_train_racing/, driver_safety_car/, cautious_pedals/); long: racing, trained longer, against the full
-    lock (where the brakes no longer work) that the PPO phases' crashes come from: PPO's reward costs friction
-    demand past the grip and its loss the greedy steering past the grip's share of the lock (its run, where the
-    selection chose a PPO snapshot: experiments/pretrained/long/; experiments/results/ppo_safety/); small: a
-    few minutes; tiny: seconds."""
-    if name == "default":
-        return DriverConfig()
-    if name == "racing":
-        return DriverConfig(teacher_line="min_curvature", teacher_line_margin=3.0, teacher_brake_scale=0.7,
-                            steer_grip=1.5, view_metres=110.0, car_row=0.92, teacher_sight=80.0,
-                            random_start=0.5, random_start_min_speed=0.2, box_request_rate=0.005,
-                            safety_car_share=0.25, pedal_expectile=0.75, imitation_lr_end=3e-5)
-    if name == "long":  # the racing preset trained twice as long in DAgger and three times in PPO (~1 h)
-        return dataclasses.replace(driver_preset("racing"), imitation_updates=3000, num_updates=900, slide_cost=2.0,
-                                   steer_bound=0.67)
-    if name == "small":
-        return DriverConfig(num_updates=40, imitation_updates=40, track_pool=16)
-    if name == "tiny":
-        return DriverConfig(num_envs=8, num_steps=16, action_repeat=4, num_updates=4, updates_per_chunk=2,
-                            imitation_updates=4, hidden=32, track_pool=2, max_decisions=200, num_laps=1,
-                            ppo=ppo.PPOConfig(learning_rate=2.5e-4, anneal_lr=False, num_epochs=1, num_minibatches=2))
-    raise ConfigError(f"preset must be one of {DRIVER_PRESETS}, got {name!r}")
+    """The driver preset `name`, read from its file (jaxrace/data/presets/driver/; `jaxrace config show NAME`
+    prints it resolved): default, the centreline driver; racing, taught on the min-curvature line; long, racing
+    trained longer; small, a few minutes; tiny, seconds. A file's `base` names the preset it starts from."""
+    if name not in DRIVER_PRESETS:
+        raise ConfigError(f"preset must be one of {DRIVER_PRESETS}, got {name!r}")
+    fields = _preset_fields("driver", name)
+    base = fields.pop("base", None)
+    return overrides.from_mapping(driver_preset(base) if base else DriverConfig(), fields)
 
 
 # Track lengths of the procedural generator span ~0.5x to ~1.6x their mean; fuel, wear and lap time follow.
@@ -95,15 +83,10 @@ def stint_pit_preset(stint: StintConfig | None = None) -> PitTrainConfig:
 
 
 def joint_preset(name: str) -> joint.JointConfig:
-    if name == "default":
-        return joint.JointConfig()
-    if name == "tiny":  # seconds: CI
-        driver = dataclasses.replace(
-            joint.JointConfig().driver, num_envs=4, num_steps=16, num_updates=4, updates_per_chunk=2,
-            track_pool=2, num_laps=2, max_decisions=400, critic_warmup_updates=1,
-            ppo=ppo.PPOConfig(learning_rate=2.5e-4, anneal_lr=False, num_epochs=1, num_minibatches=2))
-        return joint.JointConfig(driver=driver, pit_updates_start=0)
-    raise ConfigError(f"joint preset must be one of {JOINT_PRESETS}, got {name!r}")
+    """The joint preset `name` (jaxrace/data/presets/joint/): default, or tiny (seconds: the tests')."""
+    if name not in JOINT_PRESETS:
+        raise ConfigError(f"joint preset must be one of {JOINT_PRESETS}, got {name!r}")
+    return overrides.from_mapping(joint.JointConfig(), _preset_fields("joint", name))
 
 
 def joint_on_driver(config: joint.JointConfig, driver: DriverConfig) -> joint.JointConfig:

@@ -85,8 +85,8 @@ def test_wheel_ships_data_license_and_metadata(installed):
         (meta,) = [n for n in names if n.endswith(".dist-info/METADATA")]
         metadata = email.message_from_bytes(zf.read(meta))
     data = ROOT / "jaxrace" / "data"
-    for path in [*data.glob("*.json"), *data.glob("*.md")]:
-        assert f"jaxrace/data/{path.name}" in names
+    for path in [*data.glob("*.json"), *data.glob("*.md"), *data.glob("presets/*/*.toml")]:
+        assert f"jaxrace/{path.relative_to(data.parent).as_posix()}" in names
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names), sorted(names)
     assert not any(n.startswith(("tests/", "experiments/", "docs/")) for n in names)
     assert metadata["Version"] == project["version"]
@@ -151,6 +151,14 @@ def test_packaged_lap_table_loads(installed):
     """)
     name, length = out.split()
     assert name == "LapTable" and float(length) > 0
+
+
+def test_packaged_presets_load(installed):
+    out = py(installed, """
+        from jaxrace.learn import presets
+        print(presets.driver_preset("long").teacher_line, presets.joint_preset("tiny").driver.num_envs)
+    """)
+    assert out.split() == ["min_curvature", "4"]
 
 
 def test_console_script(installed):
