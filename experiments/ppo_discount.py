@@ -3,7 +3,7 @@
     .venv/bin/python experiments/ppo_discount.py --gamma 0.995 --out runs/ft_g995 \
         [--init-from runs/long/driver_imitation] [--updates 900]
 
-Fine-tunes as `jaxrace train driver --preset long --init-from D --imitation-updates 0 --updates N --curve-every
+Fine-tunes as `jaxrace train driver --preset long --init-from D --set imitation_updates=0 --updates N --curve-every
 300 --validation-seeds 2000-2009 --census-seeds ''` does, with `ppo.gamma` replaced, and writes the same run
 folder (`driver.npz`, `train.json`, `validation.jsonl`, `metrics.jsonl`). A crash ends the progress a policy
 would have earned; at gamma 0.99 (a decision is 0.08 s) that is ~8 s of it, at 0.995 ~16 s

@@ -59,156 +59,107 @@ def _add_calibrate(sub) -> None:
     p.set_defaults(run="jaxrace.cli.calibrate:run_calibrate")
 
 
+class _HelpAll(argparse.Action):
+    """--help-all: the help with every option, the ones the short help leaves out included."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        for action in parser._actions:
+            if hasattr(action, "full_help"):
+                action.help = action.full_help
+        parser.print_help()
+        parser.exit()
+
+
+def _more(group, *flags, **kwargs):
+    """An option that only --help-all lists (the short help keeps to the common ones)."""
+    action = group.add_argument(*flags, **kwargs)
+    action.full_help, action.help = action.help, argparse.SUPPRESS
+    return action
+
+
 def _add_train(sub) -> None:
-    p = sub.add_parser("train", help="train a layer: the driver, the pit strategist, or both (all)")
+    p = sub.add_parser("train", help="train a layer: the driver, the pit strategist, both together, or all of it",
+                       description="Train a layer from a preset. Every config field is set by its dotted name with "
+                       "--set (`jaxrace config show PRESET [--layer pit|joint]` lists them); --help-all lists the "
+                       "run options too (held-out and validation seeds, warm starts, the strategist's race).")
     p.add_argument("layer", choices=["driver", "pit", "all", "joint"],
                    help="driver: the CNN-LSTM from pixels; pit: the strategist; all: driver, then calibrate the "
                    "lap table on it, then the strategist, then both together and a race report; joint: both layers "
                    "together in one compiled loop, warm-started from --driver and --pit")
+    p.add_argument("--help-all", action=_HelpAll, help="show every option and exit")
     p.add_argument("--seed", type=non_negative_int, default=0, help="base random seed")
-    p.add_argument("--out", default=None, help="run directory (default runs/LAYER, make train: runs/default)")
+    p.add_argument("--out", default=None, help="run directory (default runs/LAYER, make train: runs/racing)")
     p.add_argument("--force", action="store_true", help="replace existing exports in --out")
     p.add_argument("--preset", default=None,
                    help="driver: default | racing | long | small | tiny (default: default; racing: taught on the "
                    "min-curvature line; long: racing trained longer, ~1 h); pit: stints | two-compounds | fast | "
-                   "paper (default: stints, the race with compounds, fuel load and safety cars, sim.stints; "
-                   "two-compounds: that race where two compounds "
-                   "must be used; fast: the lap-table race of box or stay out; paper: the source paper's PPO on it)")
-    p.add_argument("--updates", type=non_negative_int, default=None,
-                   help="override the preset's PPO updates (driver: 0 = imitation only)")
-    p.add_argument("--tensorboard", default=None, metavar="DIR",
-                   help="also write TensorBoard event files of every chunk to DIR/LAYER (the tensorboard extra)")
-    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+                   "paper (default: stints, the race with compounds, fuel load and safety cars; fast: the lap-table "
+                   "race of box or stay out; paper: the source paper's PPO on it); joint: default | tiny")
     p.add_argument("--config", default=None, metavar="FILE",
                    help="apply a config file over the preset: TOML (as `jaxrace config show` prints) or a run's "
                    "train.json (reruns its config)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="set any config field by its dotted name, after the preset, --config and the flags (e.g. "
-                   "--set ppo.clip_eps=0.1 --set teacher_line=min_curvature); `jaxrace config show PRESET` lists them")
+                   help="set any config field by its dotted name, after the preset and --config (e.g. --set "
+                   "ppo.clip_eps=0.1 --set teacher_line=min_curvature --set env.fuel_margin=0.1)")
+    p.add_argument("--updates", type=non_negative_int, default=None,
+                   help="the preset's PPO updates (driver: 0 = imitation only; = --set num_updates=N)")
+    p.add_argument("--resume", action="store_true",
+                   help="driver, joint: continue from OUT/resume.npz (written after every chunk) after a crash or "
+                   "Ctrl-C")
+    p.add_argument("--devices", type=positive_int, default=1,
+                   help="split the env batch (driver, joint) or the seeds (pit) over this many CPU host devices")
+    p.add_argument("--tensorboard", default=None, metavar="DIR",
+                   help="also write TensorBoard event files of every chunk to DIR/LAYER (the tensorboard extra)")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     pit = p.add_argument_group("pit")
-    pit.add_argument("--seeds", type=positive_int, default=8, help="strategist seeds trained at once (vmapped)")
-    pit.add_argument("--reward", choices=["race_time", "paper", "paper_prose"], default=None,
+    _more(pit, "--seeds", type=positive_int, default=8, help="strategist seeds trained at once (vmapped)")
+    _more(pit, "--reward", choices=["race_time", "paper", "paper_prose"], default=None,
                      help="fast/paper: race_time (default): minus the seconds of each lap; paper: Eq. 5 as printed; "
                      "paper_prose: Eq. 5 with pit/continue swapped as the paper's text (and seed code) read")
-    pit.add_argument("--table", default=None,
+    _more(pit, "--table", default=None,
                      help="fast/paper: lap table: 'expert' (default; packaged, measured on the full env), "
                      "'synthetic', or a JSON written by `jaxrace calibrate`")
-    pit.add_argument("--fuel-margin", type=float, default=None,
-                     help="fast/paper: the fuel a plan keeps in reserve, in laps of fuel: a lap started with less "
-                     "than (1 + margin) x its burn counts as running dry (default: 0.2 for the fast preset's race_time "
-                     "reward, else 0)")
-    pit.add_argument("--tire-floor", type=float, default=None,
-                     help="fast/paper: the most worn set a lap may start on: a lap started on tyres below it counts "
-                     "as a crash (default: 0.25 for the fast preset's race_time reward, else 0)")
-    pit.add_argument("--sc-rate", type=float, default=None,
+    _more(pit, "--sc-rate", type=float, default=None,
                      help="stints: chance a safety car starts on each eligible green lap (default: the race's, "
                      "0.058)")
-    pit.add_argument("--fuel-options", default=None, metavar="F,F,...",
+    _more(pit, "--fuel-options", default=None, metavar="F,F,...",
                      help="stints: the levels a stop may fill the tank to, fractions of a tank in (0, 1] (default "
                      "0.5,0.625,0.75,0.875,1)")
-    pit.add_argument("--two-compounds", action="store_true",
+    _more(pit, "--two-compounds", action="store_true",
                      help="stints: two compounds must be used in the race, or it is disqualified")
-    pit.add_argument("--stint-fit", default=None, metavar="FIT.json",
+    _more(pit, "--stint-fit", default=None, metavar="FIT.json",
                      help="stints: the race fitted to the full env by experiments/stint_fit.py (per-compound lap "
                      "tables measured with a driver), with its tank and fills, instead of the default race")
     drv = p.add_argument_group("driver")
-    drv.add_argument("--imitation-updates", type=non_negative_int, default=None,
-                     help="override the preset's imitation (warm-start) updates")
-    drv.add_argument("--envs", type=positive_int, default=None, help="override the preset's env batch")
-    drv.add_argument("--track-pool", type=positive_int, default=None,
-                     help="procedural tracks the training episodes draw from (default: the preset's, 256; each "
-                     "holds a 1 MB map in memory)")
-    drv.add_argument("--box-rate", type=float, default=None,
-                     help="probability that a decision on the approach to the pit entry asks for a stop "
-                     "(teaches the pit lane; ~0.02 boxes ~40%% of laps)")
-    drv.add_argument("--teacher-line", choices=["centre", "min_curvature", "min_time"], default=None,
-                     help="the line the scripted teacher follows (default: the preset's, centre): a racing line "
-                     "is ~16 %% faster (experiments/results/bench_teacher.txt)")
-    drv.add_argument("--teacher-margin", type=float, default=None,
-                     help="metres between the teacher's racing line and the road edge (default: the preset's, 1.5; "
-                     "racing: 3)")
-    drv.add_argument("--teacher-brake", type=float, default=None,
-                     help="share of the car's braking the teacher's speed profile plans with (default: the preset's, "
-                     "1; racing: 0.7; < 1 brakes earlier)")
-    drv.add_argument("--teacher-pace", type=float, default=None,
-                     help="share of its planned speed the teacher labels with (default: the preset's, 0.95)")
-    drv.add_argument("--teacher-sight", type=float, default=None,
-                     help="metres ahead the teacher's speed plan counts on seeing: it drives no faster than it can "
-                     "slow within them to the lap's slowest corner (default: the preset's, none)")
-    drv.add_argument("--view-metres", type=float, default=None,
-                     help="width of the driver's camera view in metres (default: the preset's, 80; racing: 110; "
-                     "it sees about (car row - 0.1) x this far ahead)")
-    drv.add_argument("--car-row", type=float, default=None,
-                     help="how far down the view the car sits, in [0.5, 0.95] (default: the preset's, 0.78; racing: "
-                     "0.92); further down sees further ahead at the same zoom")
-    drv.add_argument("--random-start", type=float, default=None,
-                     help="share of training episodes that start anywhere on the lap at speed, not on the grid "
-                     "(default: the preset's, 0; racing: 0.5)")
-    drv.add_argument("--random-start-speed", type=float, default=None,
-                     help="slowest random start, as a share of the speed the next corners allow: starts are drawn "
-                     "from U(this, 1) (default: the preset's, 0.6; racing: 0.2)")
-    drv.add_argument("--safety-car-share", type=float, default=None,
-                     help="share of training episodes with the safety car out for one lap, in [0, 1]: the driver "
-                     "learns to keep to the delta (default: the preset's, 0)")
-    drv.add_argument("--random-compounds", action="store_true", default=None,
-                     help="training episodes start on a soft, medium or hard set, drawn (default: the preset's; "
-                     "medium only)")
-    drv.add_argument("--crash-cost", type=float, default=None,
-                     help="the training env's one-off reward penalty for a crash (default: the preset's, 50)")
-    drv.add_argument("--slide-cost", type=float, default=None,
-                     help="the training env's reward cost per second of friction demand beyond the grip (per unit "
-                     "of slide; default: the preset's: 2 for long, else 0)")
-    drv.add_argument("--steer-bound", type=float, default=None,
-                     help="PPO's greedy steering past this share of the lock costs the policy (DriverConfig."
-                     "steer_bound; default: the preset's, 1 = none)")
-    drv.add_argument("--clip-apart", action="store_true", default=None,
-                     help="the PPO phase clips the actor's and the critic's gradients apart, not through one global "
-                     "norm (default: the preset's; one norm)")
-    drv.add_argument("--bc-floor", type=float, default=None,
-                     help="weight the PPO phase's behaviour-cloning term decays to (default: the preset's, 0.5; "
-                     "0 = pure RL by the end)")
-    drv.add_argument("--imitation-lr-end", type=float, default=None,
-                     help="the imitation learning rate at the last imitation update, reached linearly from the "
-                     "preset's 3e-4 (default: the preset's; constant)")
-    drv.add_argument("--pedal-expectile", type=float, default=None,
-                     help="imitate the pedals at this expectile of the teacher's labels, in (0, 1): above 0.5 the "
-                     "student errs towards braking where it cannot tell (default: the preset's)")
-    drv.add_argument("--steer-grip", type=float, default=None,
-                     help="speed-sensitive steering: full lock asks this multiple of the road grip (default: the "
-                     "preset's, 0 = a fixed ratio; racing: 1.5)")
-    drv.add_argument("--init-from", default=None, help="start the driver from this export (fine-tuning)")
-    drv.add_argument("--resume", action="store_true",
-                     help="driver, all, joint: continue the run in --out from its resume.npz (same flags), e.g. after "
-                     "Ctrl-C or a crash")
-    drv.add_argument("--devices", type=positive_int, default=1,
-                     help="pit --preset stints: CPU host devices to split the seeds over (2 is 1.5x faster on 2 "
-                     "cores); driver, joint: CPU host devices to shard the env batch over (1 measured faster on 2 "
-                     "cores, bench_train.py)")
-    drv.add_argument("--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
-    drv.add_argument("--reuse-driver", action="store_true",
+    _more(drv, "--init-from", default=None, help="start the driver from this export (fine-tuning)")
+    _more(drv, "--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
+    _more(drv, "--reuse-driver", action="store_true",
                      help="all: keep the driver already in --out; measure its lap table and train the strategist")
-    drv.add_argument("--no-stints", action="store_true",
+    _more(drv, "--no-stints", action="store_true",
                      help="all: stop after the lap-table race (no stint race: the driver fine-tuned on every "
                      "compound, the race fitted to it, the stint strategist, its report in OUT/stints)")
-    drv.add_argument("--validation-seeds", default="2000-2009",
+    _more(drv, "--validation-seeds", default="2000-2009",
                      help="track seeds that pick driver.npz between the warm start and the PPO result "
                           "('' = no selection: driver.npz is the PPO result)")
-    drv.add_argument("--census-seeds", default="2000-2199",
+    _more(drv, "--census-seeds", default="2000-2199",
                      help="track seeds of the selection's crash census, 3-lap races beside the validation races "
                           "('' = none: the validation races alone pick)")
-    drv.add_argument("--curve-every", type=int, default=0,
+    _more(drv, "--curve-every", type=int, default=0,
                      help="race the greedy driver on the validation tracks every N updates: validation.jsonl, "
                      "validation_curve.png, train.json's validation_curve (default 0: never; ~10 s each)")
-    drv.add_argument("--snapshot-every", type=int, default=0,
+    _more(drv, "--snapshot-every", type=int, default=0,
                      help="keep the PPO phase's driver every N of its updates (OUT/driver_ppo_uN.npz): after "
                      "imitation, one more candidate of the selection, raced on the validation and census "
                      "tracks (~1 min each with the default census); default 0: none")
     jnt = p.add_argument_group("joint")
-    jnt.add_argument("--driver", default="experiments/pretrained/racing/driver.npz",
+    _more(jnt, "--driver", default="experiments/pretrained/racing/driver.npz",
                      help="driver export to warm-start from ('' = fresh)")
-    jnt.add_argument("--pit", default="experiments/pretrained/racing/pit.npz",
+    _more(jnt, "--pit", default="experiments/pretrained/racing/pit.npz",
                      help="strategist export to warm-start from ('' = fresh)")
-    _add_hosts(p, ": driver and joint; the env batch spans every process's devices, process 0 writes")
+    _add_hosts(p, ": driver and joint; the env batch spans every process's devices, process 0 writes", short=True)
     p.set_defaults(run="jaxrace.cli.train:run_train")
 
 
@@ -304,13 +255,15 @@ def _add_sweep(sub) -> None:
     p.set_defaults(run="jaxrace.cli.sweep:run_sweep")
 
 
-def _add_hosts(p, what: str = "") -> None:
+def _add_hosts(p, what: str = "", short: bool = False) -> None:
+    """short: only --num-processes in the short help (--coordinator and --process-id under --help-all)."""
     hosts = p.add_argument_group(f"several processes / hosts (jax.distributed){what}")
-    hosts.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 (or JAXRACE_COORDINATOR)")
+    more = (lambda *a, **k: _more(hosts, *a, **k)) if short else hosts.add_argument
+    more("--coordinator", default=None, help="HOST:PORT of process 0 (or JAXRACE_COORDINATOR)")
     hosts.add_argument("--num-processes", type=positive_int, default=None,
-                       help="processes in the run (or JAXRACE_NUM_PROCESSES)")
-    hosts.add_argument("--process-id", type=non_negative_int, default=None,
-                       help="this process's index (or JAXRACE_PROCESS_ID)")
+                       help="processes in the run (or JAXRACE_NUM_PROCESSES; --help-all: the coordinator and this "
+                       "process's index)" if short else "processes in the run (or JAXRACE_NUM_PROCESSES)")
+    more("--process-id", type=non_negative_int, default=None, help="this process's index (or JAXRACE_PROCESS_ID)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -101,19 +101,8 @@ def _run_layer(args) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------ driver
-# DriverConfig field <- the flag (argparse dest) that overrides the preset's value when given
-DRIVER_FLAGS = {"num_updates": "updates", "imitation_updates": "imitation_updates", "num_envs": "envs",
-                "track_pool": "track_pool",
-                "box_request_rate": "box_rate", "teacher_line": "teacher_line", "teacher_line_margin": "teacher_margin",
-                "teacher_brake_scale": "teacher_brake", "teacher_sight": "teacher_sight",
-                "teacher_pace": "teacher_pace",
-                "steer_grip": "steer_grip", "view_metres": "view_metres", "car_row": "car_row",
-                "random_start": "random_start", "random_start_min_speed": "random_start_speed",
-                "crash_cost": "crash_cost", "slide_cost": "slide_cost", "ppo_clip_apart": "clip_apart",
-                "steer_bound": "steer_bound",
-                "bc_floor": "bc_floor", "imitation_lr_end": "imitation_lr_end",
-                "pedal_expectile": "pedal_expectile",
-                "safety_car_share": "safety_car_share", "random_compounds": "random_compounds"}
+# DriverConfig field <- the flag (argparse dest) that sets it when given; every other field: --set
+DRIVER_FLAGS = {"num_updates": "updates"}
 
 
 def _driver_config(args):
@@ -230,7 +219,7 @@ def _train_joint(args) -> dict:
         raise UsageError(f"{out / 'driver.npz'} already exists (pass --force to replace it)")
     preset = args.preset or "default"
     config = configured(joint_preset(preset), args)
-    driver_overrides = {k: v for k, v in (("num_updates", args.updates), ("num_envs", args.envs)) if v is not None}
+    driver_overrides = {"num_updates": args.updates} if args.updates is not None else {}
     try:
         config = dataclasses.replace(config, driver=dataclasses.replace(config.driver, **driver_overrides))
     except ValueError as err:
@@ -268,11 +257,13 @@ def _train_pit(args) -> dict:
     if not args.force and (npz_path.exists() or json_path.exists()):
         raise UsageError(f"{npz_path} already exists (pass --force to replace it)")
     if args.preset in STINT_PRESETS:
-        for flag in ("table", "reward", "fuel_margin", "tire_floor"):
+        for flag in ("table", "reward"):
             if getattr(args, flag, None) is not None:
                 raise UsageError(f"--{flag.replace('_', '-')} belongs to the lap-table race (--preset fast or paper); "
                                  "the default race is the stint race (--preset stints)")
+        _check_race_fields(args, "env.", "the lap-table race's (--preset fast or paper); this race's are stint.*")
         return _train_stint_pit(args, out_dir)
+    _check_race_fields(args, "stint.", "the stint race's (--preset stints); this race's are env.*")
     args.reward, args.table = args.reward or "race_time", args.table or "expert"
     for flag in ("sc_rate", "fuel_options", "two_compounds", "stint_fit"):
         if getattr(args, flag, None):
@@ -285,13 +276,6 @@ def _train_pit(args) -> dict:
         if args.updates < 1:
             raise UsageError(f"--updates must be >= 1 for the strategist, got {args.updates}")
         config = dataclasses.replace(config, num_updates=args.updates)
-    for flag in ("fuel_margin", "tire_floor"):  # the lap-table race's reserve and floor; StrategyConfig checks them
-        value = getattr(args, flag, None)
-        if value is not None:
-            try:
-                config = dataclasses.replace(config, env=dataclasses.replace(config.env, **{flag: value}))
-            except ValueError as err:
-                raise UsageError(f"--{flag.replace('_', '-')}: {err}") from None
     config = with_sets(config, args)
     result = train_pit(out_dir, config, table_spec=args.table, seeds=args.seeds, seed=args.seed, preset=args.preset,
                        reward=args.reward, force=args.force, callbacks=callbacks_for(args, "pit", out_dir),
@@ -299,6 +283,12 @@ def _train_pit(args) -> dict:
     if not args.json:
         _print_table(result)
     return result
+
+
+def _check_race_fields(args, prefix: str, whose: str) -> None:
+    for item in getattr(args, "set", None) or []:
+        if item.strip().startswith(prefix):
+            raise UsageError(f"--set {item}: {prefix}* fields are {whose}")
 
 
 def _train_stint_pit(args, out_dir: Path) -> dict:

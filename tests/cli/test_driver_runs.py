@@ -136,7 +136,7 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
 
     out = tmp_path / "interrupted"
     proc = subprocess.Popen([sys.executable, "-m", "jaxrace", "train", "driver", "--preset", "tiny",
-                             "--imitation-updates", "2000", "--eval-seeds", "", "--validation-seeds", "",
+                             "--set", "imitation_updates=2000", "--eval-seeds", "", "--validation-seeds", "",
                              "--json", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while not (out / "resume.npz").is_file() and time.time() < deadline and proc.poll() is None:

@@ -130,7 +130,8 @@ def test_race_rejects_bad_input(tmp_path, capsys):
 
 def test_train_driver_rejects_a_bad_random_start_speed(tmp_path, capsys):
     out = tmp_path / "run"
-    assert cli.main(["train", "driver", "--preset", "tiny", "--random-start-speed", "1.5", "--out", str(out)]) == 2
+    assert cli.main(["train", "driver", "--preset", "tiny", "--set", "random_start_min_speed=1.5",
+                     "--out", str(out)]) == 2
     assert "random_start_min_speed" in capsys.readouterr().err
     assert not (out / "driver.npz").exists()
 
@@ -238,10 +239,10 @@ def test_cautious_pedals_brake_at_the_expectile():
         assert float(grid[jnp.argmin(loss[:, 1])]) == pytest.approx(throttle_at, abs=0.011)
 
 
-def test_pedal_expectile_flag_reaches_the_config():
+def test_a_set_pedal_expectile_reaches_the_config():
     from jaxrace.cli.train import _driver_config
 
-    args = cli.build_parser().parse_args(["train", "driver", "--preset", "racing", "--pedal-expectile", "0.75"])
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "racing", "--set", "pedal_expectile=0.75"])
     config = _driver_config(args)
     assert config.pedal_expectile == 0.75 and config.teacher_line == "min_curvature"
 
@@ -264,12 +265,12 @@ def test_ppo_clip_apart_keeps_the_actor_step_from_the_critic_gradients():
                 updates["actor"])])
     np.testing.assert_allclose(actor_step[True, 1e6], actor_step[True, 1.0], rtol=1e-6)
     assert np.abs(actor_step[False, 1e6]).max() < 1e-3 * np.abs(actor_step[False, 1.0]).max()
-    args = cli.build_parser().parse_args(["train", "driver", "--preset", "long", "--clip-apart"])
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "long", "--set", "ppo_clip_apart=true"])
     from jaxrace.cli.train import _driver_config
 
     assert _driver_config(args).ppo_clip_apart and not driver_preset("long").ppo_clip_apart
     # the slide cost reaches the training env's reward; the long preset prices it, the racing one does not
-    args = cli.build_parser().parse_args(["train", "driver", "--preset", "racing", "--slide-cost", "3"])
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "racing", "--set", "slide_cost=3"])
     assert _driver_config(args).slide_cost == 3.0 and driver_preset("racing").slide_cost == 0.0
     assert driver_preset("long").slide_cost > 0.0
     tiny = dataclasses.replace(driver_preset("tiny"), slide_cost=3.0)
@@ -285,7 +286,7 @@ def test_steer_bound_costs_the_steering_mean_past_its_share_of_the_lock():
     env_params = plain.env_params()
     profiles = plain.profiles(env_params)
     runner = plain.init(jax.random.PRNGKey(0), env_params)
-    after, traj, _ = plain._rollout(runner, env_params, profiles, jnp.zeros(()), False)
+    after, traj, _, _ = plain._rollout(runner, env_params, profiles, jnp.zeros(()), False)
     batch = plain._batch(runner, after, traj)
     params = after.train_state.params
     mean = np.asarray(plain._policy(params, batch)[0][..., 0])
@@ -298,7 +299,7 @@ def test_steer_bound_costs_the_steering_mean_past_its_share_of_the_lock():
     np.testing.assert_allclose(float(metrics_b["steer_past_bound"]), np.mean(excess > 0), atol=1e-6)
     term = jax.grad(lambda m: jnp.mean(jnp.square(train.steer_bound_excess(m, bound))))(jnp.asarray(mean))
     assert np.all(np.asarray(term) * mean >= 0.0) and np.all(np.asarray(term)[excess == 0] == 0.0)
-    args = cli.build_parser().parse_args(["train", "driver", "--preset", "long", "--steer-bound", "0.7"])
+    args = cli.build_parser().parse_args(["train", "driver", "--preset", "long", "--set", "steer_bound=0.7"])
     from jaxrace.cli.train import _driver_config
 
     assert _driver_config(args).steer_bound == 0.7 and driver_preset("racing").steer_bound == 1.0

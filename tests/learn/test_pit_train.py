@@ -61,7 +61,7 @@ def test_presets_and_reward_modes():
         ["train", "pit", "--reward", "points"],
         ["train", "pit", "--preset", "slow"],
         ["train", "driver", "--preset", "huge"],
-        ["train", "all", "--envs", "0"],
+        ["train", "all", "--set", "num_envs=0"],
         ["train", "driver", "--eval-seeds", "9-2"],
         ["train", "pit", "--updates", "-3"],
     ],
@@ -86,12 +86,12 @@ def test_cli_refuses_to_overwrite_and_non_directory_out(tmp_path, capsys):
 
 
 def test_cli_fuel_margin_is_checked_and_belongs_to_the_lap_table_race(tmp_path, capsys):
-    assert cli.main(["train", "pit", "--preset", "fast", "--fuel-margin", "1.5", "--out", str(tmp_path)]) == 2
-    assert "--fuel-margin: fuel_margin must be in [0, 1)" in capsys.readouterr().err
-    assert cli.main(["train", "pit", "--preset", "fast", "--tire-floor", "-0.1", "--out", str(tmp_path)]) == 2
-    assert "--tire-floor: tire_floor must be in [0, 1)" in capsys.readouterr().err
-    assert cli.main(["train", "pit", "--fuel-margin", "0.1", "--out", str(tmp_path)]) == 2
-    assert "--fuel-margin belongs to the lap-table race" in capsys.readouterr().err
+    assert cli.main(["train", "pit", "--preset", "fast", "--set", "env.fuel_margin=1.5", "--out", str(tmp_path)]) == 2
+    assert "fuel_margin must be in [0, 1)" in capsys.readouterr().err
+    assert cli.main(["train", "pit", "--preset", "fast", "--set", "env.tire_floor=-0.1", "--out", str(tmp_path)]) == 2
+    assert "tire_floor must be in [0, 1)" in capsys.readouterr().err
+    assert cli.main(["train", "pit", "--set", "env.fuel_margin=0.1", "--out", str(tmp_path)]) == 2
+    assert "env.* fields are the lap-table race's" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing written
 
 

@@ -104,12 +104,12 @@ def test_bad_sweep_input_exits_2(argv, tmp_path, capsys):
     ["train", "pit", "--out", "FILE/sub"],
     ["train", "driver", "--out", "FILE/sub"],
     ["train", "driver", "--preset", "nope", "--out", "OUT"],
-    ["train", "driver", "--preset", "tiny", "--envs", "9", "--out", "OUT"],  # 9 envs do not split into 2 minibatches
+    ["train", "driver", "--preset", "tiny", "--set", "num_envs=9", "--out", "OUT"],  # 9 envs: not 2 minibatches
     ["train", "driver", "--seed", "-3"],
-    ["train", "driver", "--envs", "0"],
+    ["train", "driver", "--set", "num_envs=0"],
     ["train", "pit", "--preset", "nope", "--out", "OUT"],
     ["train", "pit", "--seeds", "0"],
-    ["train", "driver", "--box-rate", "1.5", "--preset", "tiny", "--out", "OUT"],
+    ["train", "driver", "--set", "box_request_rate=1.5", "--preset", "tiny", "--out", "OUT"],
     ["train", "driver", "--preset", "tiny", "--init-from", "missing.npz", "--out", "OUT"],
     ["calibrate", "--out", "FILE/sub/table.json"],
     ["race", "--driver", "missing.npz"],
