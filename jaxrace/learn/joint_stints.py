@@ -40,8 +40,8 @@ from jaxrace.sim.observe import LAP_REFERENCE_SPEED
 from jaxrace.sim.stints import StintConfig, popcount3
 
 # The warm-started stint strategist is near its race's optimum, and a rollout holds a handful of its calls: at the
-# lap-table joint run's 1e-4 (and its entropy bonus) it drifted 0.6 % of race time behind itself on the same
-# driver in 600 updates (experiments/results/joint_stints/). A tenth of the rate, no bonus.
+# lap-table joint run's rate (and its entropy bonus) it drifts away from that optimum on the same driver
+# (experiments/results/joint_stints/). A tenth of the rate, no bonus.
 STRATEGIST_LR = 1e-5
 
 

@@ -27,8 +27,7 @@ from jaxrace.learn.encoders import ENCODERS
 
 def _scaled_normal(gain: float):
     """Variance-scaling init with the given gain. Not orthogonal (the usual PPO choice): its QR
-    factorisations add ~0.8 s of XLA compile on CPU (init: 2.6 s -> 1.8 s), a real share of a
-    strategist run that trains in a few seconds."""
+    factorisations add seconds of XLA compile on CPU, a real share of a strategist run that trains in a few."""
     return nn.initializers.variance_scaling(gain**2, "fan_in", "truncated_normal")
 
 

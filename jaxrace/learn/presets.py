@@ -39,14 +39,14 @@ def driver_preset(name: str) -> DriverConfig:
 
 # Track lengths of the procedural generator span ~0.5x to ~1.6x their mean; fuel, wear and lap time follow.
 TRACK_LENGTH_SCALE = (0.5, 1.7)
-# A lap on a real track burnt up to 1.13x the table's prediction among the laps started below 0.3 of a tank
-# (the learned driver, validation tracks 2000-2019, experiments/fuel_misfit.py): the plan keeps 0.2 laps spare.
+# A lap on a real track can burn more than the table predicts, most on a near-empty tank (experiments/
+# fuel_misfit.py measures it on validation tracks): the plan keeps this much of a lap's fuel spare.
 FUEL_MARGIN = 0.2
-# Beside its length, a track's fuel per lap ran 0.91-1.14x the table's, its wear 0.89-1.13x (anticorrelated) and
-# its lap time 0.91-1.08x (validation tracks 2000-2019, laps 2-6 of the learned driver with no stop).
+# Beside its length, a track's own fuel per lap, wear and lap time spread around the table's (validation tracks,
+# experiments/results/strategist_margin/): each training race draws its factors within +- this share.
 RATE_SPREAD = 0.15
-# Worn sets crashed in races where the table's laps on them all finished (validation 2017: lap 10 started on
-# 0.235 after no stop): no lap starts below a quarter of the tread, the table's last grid level before the cliff.
+# Worn sets crash in races where the table's laps on them all finished (a cell holds a handful of tracks): no lap
+# starts below a quarter of the tread, the table's last grid level before the cliff.
 TIRE_FLOOR = 0.25
 
 

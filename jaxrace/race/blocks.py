@@ -1,11 +1,10 @@
 """Races run in blocks of a fixed size, so a race's result does not depend on what it is raced beside.
 
 XLA's CPU kernels take other float paths for other batch sizes, and a closed-loop race grows the last bits
-into hundredths of a second: raced in one batch, a track's mean flying lap moved by up to 0.13 s when 20 more
-tracks were raced beside it. Within a batch the place counts too. A vectorised loop over the lanes of a block
-leaves its last vector's worth of lanes to a scalar epilogue, which rounds some ops otherwise: with one race
-copied into every lane of a block of 24, 32, 48 or 64, the last 8 lanes differed and every other lane was the
-same (an AVX-512 host; experiments/results/race_blocks/). So every report races in blocks of RACE_BLOCK races
+into hundredths of a second, so a track's lap times would move with what is raced beside it. Within a batch the
+place counts too: a vectorised loop over the lanes of a block leaves its last vector's worth of lanes to a
+scalar epilogue, which rounds some ops otherwise (experiments/results/race_blocks/ has the measurements). So
+every report races in blocks of RACE_BLOCK races
 followed by BLOCK_TAIL lanes of padding, copies whose results are thrown away: a race always sits in the
 vectorised body of a block of one fixed size, whatever it is raced beside and wherever it falls."""
 
