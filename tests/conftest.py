@@ -18,7 +18,7 @@ def tiny_run(tmp_path_factory):
     from jaxrace import cli
 
     out = tmp_path_factory.mktemp("driver")
-    argv = ["train", "driver", "--preset", "tiny", "--out", str(out), "--eval-seeds", "1000",
+    argv = ["train", "driver", "--preset", "tiny", "--out", str(out), "--eval-seeds", "1000", "--eval-laps", "1",
             "--validation-seeds", "2000", "--census-seeds", "", "--json"]
     assert cli.main(argv) == 0
     return out

@@ -136,6 +136,7 @@ def _add_train(sub) -> None:
     drv = p.add_argument_group("driver")
     _more(drv, "--init-from", default=None, help="start the driver from this export (fine-tuning)")
     _more(drv, "--eval-seeds", default="1000-1019", help="held-out track seeds raced at the end ('' = none)")
+    _more(drv, "--eval-laps", type=positive_int, default=3, help="laps of each held-out race at the end (race.json)")
     _more(drv, "--reuse-driver", action="store_true",
                      help="all: keep the driver already in --out; measure its lap table and train the strategist")
     _more(drv, "--no-stints", action="store_true",

@@ -147,7 +147,7 @@ def _driver_options(args) -> dict:
     return {"devices": args.devices, "eval_seeds": args.eval_seeds, "validation_seeds": args.validation_seeds,
             "census_seeds": args.census_seeds,
             "init_from": init_from, "resume": resume, "curve_every": args.curve_every,
-            "snapshot_every": args.snapshot_every}
+            "snapshot_every": args.snapshot_every, "eval_laps": args.eval_laps}
 
 
 def _train_driver(args) -> dict:

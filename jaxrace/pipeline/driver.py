@@ -136,8 +136,9 @@ class _ValidationCurve:
 def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, devices: int = 1,
                  eval_seeds=HELD_OUT_SEEDS, validation_seeds=VALIDATION_SEEDS, census_seeds=CENSUS_SEEDS,
                  init_from: Path | None = None, resume: bool = False, callbacks=(), should_stop=lambda: False,
-                 figures=None, curve_every: int = 0, snapshot_every: int = 0) -> dict:
+                 figures=None, curve_every: int = 0, snapshot_every: int = 0, eval_laps: int = 3) -> dict:
     """Train a driver into `out` (see the module docstring) and return the run's report (train.json).
+    eval_laps: laps of each held-out race on `eval_seeds` (race.json).
     init_from: a driver export of the same architecture to start the actor from (fine-tuning; the critic
     starts fresh). resume: continue from OUT/resume.npz (same config and seed). curve_every: race the driver
     on the validation tracks every that many updates (OUT/validation.jsonl, validation_curve.png; 0: never).
@@ -145,6 +146,8 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     more candidate of the selection where there is one (imitation, then PPO).
     Several processes (jax.distributed started): the env batch spans all their devices; process 0 writes every
     file, races and reports, the others train beside it and return {"process": k, "updates": n}."""
+    if not isinstance(eval_laps, int) or eval_laps < 1:
+        raise ConfigError(f"eval_laps must be an integer >= 1, got {eval_laps!r}")
     if curve_every < 0:
         raise ConfigError(f"curve_every must be >= 0 (0: no validation curve), got {curve_every}")
     if curve_every and not len(validation_seeds):
@@ -223,7 +226,7 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
         if chosen not in names + ("driver",):  # a snapshot
             names += (chosen,)
         for name in names:
-            race = evaluate.race_export(out / name, list(eval_seeds), laps=3)
+            race = evaluate.race_export(out / name, list(eval_seeds), laps=eval_laps)
             if selection:
                 report[f"race_{name}"] = race
             if name == chosen:
