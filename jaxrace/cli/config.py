@@ -2,8 +2,9 @@
 layers every `train` command applies over its preset (in that order, then the command's own flags' values win
 only where given before them: preset -> file -> flags -> --set).
 
-A config file is TOML (nested tables for nested configs, as `config show` prints) or a run's train.json, whose
-"config" is the resolved config the run trained with: `--config runs/x/train.json` trains the same config again.
+A config file is TOML (nested tables for nested configs, as `config show` prints), a run's train.json or an
+export's .json, whose "config" is the resolved config it trained with: `--config runs/x/train.json` trains the
+same config again.
 Command modules import the library inside their run function: `--help` and bad flags answer before jax loads."""
 
 from __future__ import annotations

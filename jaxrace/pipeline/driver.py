@@ -201,6 +201,7 @@ def train_driver(config: driver_lib.DriverConfig, out: Path, *, seed: int = 0, d
     npz, meta = export.paths_for(out / "driver")
     decisions_per_update = config.num_envs * config.num_steps
     report = {
+        "config": export.config_to_dict(config),  # the resolved config: `--config train.json` trains it again
         "out": {"params": str(npz), "metadata": str(meta), "metrics": str(out / "metrics.jsonl"),
                 "curve": str(out / "curve.png")},
         "updates": result.updates,

@@ -129,6 +129,7 @@ def train_joint(config: joint.JointConfig, out: Path, *, seed: int = 0, driver_s
     export.save_params(out / "pit", pit, saved, force=True)
     report = {
         "layer": "joint", "preset": preset, "seed": seed, "warm_start": warm,
+        "config": export.config_to_dict(config),  # the resolved config: `--config train.json` trains it again
         "race": "stints" if stint else "lap_table",
         "updates": result.updates,
         "decisions": result.updates * per_update,

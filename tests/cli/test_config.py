@@ -82,5 +82,7 @@ def test_a_train_json_config_reruns_the_run_s_config(tmp_path):
     from jaxrace.cli.config import read_config_file
 
     assert overrides.from_mapping(DriverConfig(), read_config_file(path)) == ran
+    exported = overrides.from_mapping(DriverConfig(), read_config_file("experiments/pretrained/racing/driver.json"))
+    assert (exported.teacher_line, exported.steer_grip, exported.view_metres) == ("min_curvature", 1.5, 110.0)
     with pytest.raises(ConfigError, match="num_envs must be a"):
         overrides.from_mapping(DriverConfig(), {"num_envs": "many"})

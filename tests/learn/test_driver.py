@@ -64,6 +64,9 @@ def test_train_driver_writes_every_artefact(tiny_run):
     assert rows[-1]["decisions"] == 8 * TINY.num_envs * TINY.num_steps
     report = json.loads((tiny_run / "train.json").read_text())
     assert report["decisions_per_s"] > 0 and report["action_repeat"] == TINY.action_repeat
+    from jaxrace.learn import overrides
+
+    assert overrides.from_mapping(train.DriverConfig(), report["config"]) == driver_preset("tiny")  # reruns it
     chosen = report["selection"]["chosen"]
     assert chosen in ("driver_imitation", "driver_ppo")
     assert (tiny_run / "driver.npz").read_bytes() == (tiny_run / f"{chosen}.npz").read_bytes()
