@@ -68,14 +68,21 @@ def _toml_value(value) -> str:
 
 
 def to_toml(config, table: str = "") -> str:
-    """A (nested) config as TOML: its leaf fields, then one table per nested config; None fields as comments."""
+    """A (nested) config as TOML: its leaf fields, each under its one-line doc (from the config's source), then one
+    table per nested config; None fields as comments."""
+    from jaxrace.learn.overrides import field_docs
+
+    docs = field_docs(type(config))
     leaves, tables = [], []
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         name = f"{table}.{f.name}" if table else f.name
         if dataclasses.is_dataclass(value):
             tables.append(to_toml(value, name))
-        elif value is None:
+            continue
+        if f.name in docs:
+            leaves.append(f"# {docs[f.name]}")
+        if value is None:
             leaves.append(f"# {f.name} = none (unset; --set {name}=VALUE sets it)")
         else:
             leaves.append(f"{f.name} = {_toml_value(value)}")

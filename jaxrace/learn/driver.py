@@ -51,13 +51,13 @@ LINE_BATCH = 8  # pool tracks whose racing lines are solved together
 class DriverConfig:
     """Static settings of a driver training run (hashable)."""
 
-    num_envs: int = 32
+    num_envs: int = 32  # envs stepped in lockstep (the batch of every rollout)
     num_steps: int = 64  # decisions per env per update
     action_repeat: int = 4  # physics steps per decision
     num_updates: int = 300  # PPO updates
-    updates_per_chunk: int = 10
+    updates_per_chunk: int = 10  # updates per compiled chunk (a progress report, a resume point)
     imitation_updates: int = 1500  # warm-start updates (0 = none)
-    imitation_lr: float = 3e-4
+    imitation_lr: float = 3e-4  # the imitation (DAgger) phase's learning rate
     # the imitation rate at the last imitation update, reached linearly (None: constant). At a constant rate the
     # DAgger policy swings between checkpoints (validation completion 63-100 % 50 updates apart in the racing
     # run), so where imitation stops decides the driver; a decayed rate settles it.
@@ -88,16 +88,16 @@ class DriverConfig:
     # bc_coef, decaying linearly to bc_floor over the PPO updates. Without it the warm-started policy's
     # first noisy rollouts crash, and PPO forgets the driving before it has learned from the crashes.
     bc_coef: float = 2.0
-    bc_floor: float = 0.5
+    bc_floor: float = 0.5  # the behaviour-cloning weight at PPO's last update
     # The PPO phase clips the actor's and the critic's gradients apart (as imitation always does), not through
     # one global norm. Shared, a minibatch holding a crash (a large critic gradient, more so at a large
     # crash_cost) fills the clip and mutes the actor's step on exactly the samples that say what crashes:
     # Adam evens out a constant scale, not one that drops on some steps (experiments/results/ppo_safety/).
     ppo_clip_apart: bool = False
-    encoder: str = "patch"
-    hidden: int = 256
-    frame_size: int = 64
-    view_metres: float = 80.0
+    encoder: str = "patch"  # the frame encoder (jaxrace.learn.encoders)
+    hidden: int = 256  # the LSTM's width
+    frame_size: int = 64  # pixels per side of the camera frame
+    view_metres: float = 80.0  # metres across the camera frame (its zoom)
     # how far down the view the car sits (EnvConfig.car_row): lower sees further ahead at the same zoom
     car_row: float = render.CAR_ROW_FRACTION
     # The car's steering ratio (EnvConfig.steer_grip). 0: fixed, as every driver before the racing preset. 1.5
@@ -107,11 +107,11 @@ class DriverConfig:
     steer_grip: float = 0.0
     num_laps: int = 2  # per training episode
     max_decisions: int = 800  # per training episode (truncation)
-    track_pool: int = 256
+    track_pool: int = 256  # procedural tracks the training episodes draw from
     # training episodes start at levels drawn from these ranges (None: full and fresh), so the driver learns to
     # drive a worn set and a light tank too, as the strategist will leave it
     start_fuel: tuple | None = (0.3, 1.0)
-    start_tire: tuple | None = (0.05, 1.0)
+    start_tire: tuple | None = (0.05, 1.0)  # the tyre's start levels (as start_fuel)
     # episodes start on a set drawn from every compound, not only the medium (its grip, wear and HUD colour):
     # a driver trained on mediums alone crashed on most laps on softs and hards (experiments/results/stint_fit/)
     random_compounds: bool = False
@@ -131,7 +131,7 @@ class DriverConfig:
     # cornering, takes the brakes' share of the friction circle, and is where PPO's crashes come from
     # (experiments/results/ppo_safety/); the reward alone (slide_cost) does not keep it out on every seed.
     steer_bound: float = 1.0
-    steer_bound_coef: float = 1.0
+    steer_bound_coef: float = 1.0  # the steer bound's weight in PPO's loss
     # the share of training episodes with the safety car out for one of their laps (sim.wrappers.SafetyCarLaps):
     # the teacher keeps under the delta, and the reward costs each m/s above it (EnvParams.race.delta_cost)
     safety_car_share: float = 0.0
@@ -145,7 +145,7 @@ class DriverConfig:
     # The 15 s of a stop count against the driver's reward (time_cost per second of race clock). With a
     # strategist deciding the stops, the driver is not to blame for them: joint training turns this off.
     pit_time_in_reward: bool = True
-    track_seed: int = 0
+    track_seed: int = 0  # the seed of the training pool's tracks
     track: TrackConfig = field(default_factory=TrackConfig)
     ppo: ppo.PPOConfig = field(
         default_factory=lambda: ppo.PPOConfig(

@@ -56,7 +56,7 @@ class JointConfig:
     """Static settings of a joint run (hashable). The driver's part is a DriverConfig."""
 
     driver: DriverConfig = field(default_factory=_joint_driver)
-    pit_hidden: tuple[int, ...] = (32, 32)
+    pit_hidden: tuple[int, ...] = (32, 32)  # the strategist MLP's widths (its warm start's)
     # gamma is per driver decision: a call that lasted k decisions is discounted gamma^k (a lap ~ 400: 0.92)
     pit_ppo: ppo.PPOConfig = ppo.PPOConfig(learning_rate=1e-4, anneal_lr=False, gamma=0.9998, gae_lambda=0.95,
                                            ent_coef=0.003, num_epochs=4, num_minibatches=1)

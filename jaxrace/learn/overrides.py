@@ -152,3 +152,43 @@ def from_mapping(config, mapping: dict, prefix: str = "") -> object:
         else:
             config = _replace(config, [name], value, full, config, False)
     return config
+
+
+def field_docs(cls) -> dict:
+    """{field name: its one-line doc} of a config dataclass, from the comments written beside or above each field
+    in its source (the first sentence); fields without one are left out."""
+    import inspect
+    import io
+    import tokenize
+
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    docs, pending, line_of_last = {}, [], None
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT:
+            text = tok.string.lstrip("#").strip()
+            if line_of_last is not None and tok.start[0] == line_of_last[1]:  # trailing: the field's own line
+                docs.setdefault(line_of_last[0], text)
+            else:
+                pending.append(text)
+        elif tok.type == tokenize.NAME and tok.start[1] == 4 and tok.string in names:
+            if pending:
+                docs[tok.string] = " ".join(pending)
+            line_of_last, pending = (tok.string, tok.start[0]), []
+        elif tok.type == tokenize.NL and pending and tok.line.strip() == "":
+            pending = []  # a blank line ends a comment block
+    return {name: _first_sentence(text) for name, text in docs.items() if text}
+
+
+def _first_sentence(text: str) -> str:
+    for end in (". ", ": "):
+        if end in text:
+            text = text.split(end, 1)[0]
+            break
+    text = text.rstrip(".")
+    if len(text) > 100:
+        text = text[:100].rsplit(" ", 1)[0].rstrip(",;") + " ..."
+    return text

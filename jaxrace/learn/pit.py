@@ -32,8 +32,8 @@ class PitTrainConfig:
 
     num_envs: int = 1024  # strategy envs stepped in lockstep
     num_steps: int = 10  # decisions per env per rollout (one 10-lap race)
-    num_updates: int = 30
-    hidden: tuple[int, ...] = (32, 32)
+    num_updates: int = 30  # PPO updates
+    hidden: tuple[int, ...] = (32, 32)  # the MLP's layer widths
     # "batch": advantages standardised once per update over the whole rollout (with the env batch sharded, one
     # all-reduce per update instead of two per minibatch); "minibatch": in the loss, per minibatch (SB3's way)
     advantage_norm: str = "minibatch"

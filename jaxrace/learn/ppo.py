@@ -26,19 +26,19 @@ from jaxrace.errors import ConfigError
 class PPOConfig:
     """Static PPO hyperparameters (hashable: safe to close over in jit)."""
 
-    learning_rate: float = 3e-4
+    learning_rate: float = 3e-4  # Adam's step size
     anneal_lr: bool = True  # linear decay to 0 over the run
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_eps: float = 0.2
+    gamma: float = 0.99  # the discount per step
+    gae_lambda: float = 0.95  # GAE's lambda
+    clip_eps: float = 0.2  # the surrogate's clip on the probability ratio
     clip_value: bool = False  # clip the value update to +-clip_eps around the rollout's value
-    vf_coef: float = 0.5
-    ent_coef: float = 0.01
-    max_grad_norm: float = 0.5
-    num_epochs: int = 4
-    num_minibatches: int = 4
+    vf_coef: float = 0.5  # the value loss's weight
+    ent_coef: float = 0.01  # the entropy bonus's weight
+    max_grad_norm: float = 0.5  # the global gradient-norm clip
+    num_epochs: int = 4  # passes over each rollout
+    num_minibatches: int = 4  # minibatches per pass
     normalize_advantages: bool = True  # per minibatch
-    adam_eps: float = 1e-5
+    adam_eps: float = 1e-5  # Adam's epsilon
     # Stratified shuffling: the env axis is cut into this many contiguous blocks, each shuffled on its own,
     # and every minibatch takes an equal share of every block. With the env axis sharded over D devices
     # (D dividing shuffle_blocks) each device then builds its share of each minibatch from its own envs, so

@@ -39,6 +39,18 @@ def test_every_preset_is_a_shipped_file_that_builds_on_its_base():
         presets.driver_preset("racin")
 
 
+def test_every_field_of_the_driver_and_ppo_configs_has_a_one_line_doc(capsys):
+    from jaxrace.learn.ppo import PPOConfig
+
+    for cls in (DriverConfig, PPOConfig):
+        docs = overrides.field_docs(cls)
+        leaves = [f.name for f in dataclasses.fields(cls) if not dataclasses.is_dataclass(getattr(cls(), f.name))]
+        assert [name for name in leaves if not docs.get(name)] == [], cls.__name__
+        assert all(len(doc) <= 104 for doc in docs.values())
+    assert cli.main(["config", "show", "tiny"]) == 0
+    assert "# physics steps per decision\naction_repeat = 4" in capsys.readouterr().out
+
+
 def test_set_parses_by_the_field_type_and_reaches_nested_configs():
     config = overrides.set_fields(presets.driver_preset("default"), [
         "teacher_line=min_curvature", "ppo.clip_eps=0.1", "num_envs=16", "random_compounds=true",
