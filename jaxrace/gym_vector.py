@@ -42,8 +42,9 @@ SEED_BOUND = 2**31 - 1  # the single env draws each episode's JAX seed from [0, 
 def _batched(reset_one, step_one, info_one, render_one):
     """Jitted batch reset/step/render built from the single env's jitted functions (shared per config).
 
-    A reset generates and rasterises a new track (hundreds of steps' worth), so the step resets only the envs
-    that just ended, one at a time in a device-side loop, instead of computing a reset for every env and selecting.
+    The step resets only the envs that just ended, one at a time in a device-side loop, instead of computing a
+    reset (a frame rendered) for every env and selecting; with pool_size=0 a reset also generates and rasterises
+    a track, hundreds of steps' worth.
     """
 
     def seeded_reset(seed, params):

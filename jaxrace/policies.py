@@ -19,7 +19,6 @@ import os
 from pathlib import Path
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 
 from jaxrace.errors import ExportError
@@ -163,12 +162,3 @@ def load(name_or_path) -> Policy:
         return _strategist(stem, source)
     raise ExportError(f"{stem}.json is neither a driver nor a strategist export (layer {layer!r})")
 
-
-def greedy(policy: Policy):
-    """act(carry, obs) for one env (no batch axis): the policy wrapped for a single observation."""
-
-    def act(carry, obs):
-        carry, action = policy.act(carry, jax.tree_util.tree_map(lambda x: x[None], obs))
-        return carry, action[0]
-
-    return act

@@ -101,20 +101,16 @@ def _run_layer(args) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------ driver
-# DriverConfig field <- the flag (argparse dest) that sets it when given; every other field: --set
-DRIVER_FLAGS = {"num_updates": "updates"}
-
-
 def _driver_config(args):
+    """The preset, then --config, then --updates, then every --set (any other field is set only by --set)."""
     from jaxrace.learn.presets import driver_preset
 
     config = configured(driver_preset(args.preset), args)
-    given = {field: getattr(args, flag, None) for field, flag in DRIVER_FLAGS.items()}
-    overrides = {field: value for field, value in given.items() if value is not None}
-    try:
-        config = dataclasses.replace(config, **overrides)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
+    if args.updates is not None:
+        try:
+            config = dataclasses.replace(config, num_updates=args.updates)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
     return with_sets(config, args)
 
 

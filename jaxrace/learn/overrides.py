@@ -141,9 +141,9 @@ def from_mapping(config, mapping: dict, prefix: str = "") -> object:
     """The config with the (nested) mapping's values applied: a config file's or a train.json's "config"."""
     for name, value in mapping.items():
         full = f"{prefix}{name}"
-        current = getattr(config, name, dataclasses.MISSING) if isinstance(name, str) else dataclasses.MISSING
-        if current is dataclasses.MISSING or name not in {f.name for f in dataclasses.fields(config)}:
-            raise _unknown(full, config, "")
+        if name not in {f.name for f in dataclasses.fields(config)}:
+            raise _unknown(full, config, prefix)
+        current = getattr(config, name)
         if isinstance(value, dict) and _is_config(current):
             config = dataclasses.replace(config, **{name: from_mapping(current, value, full + ".")})
         elif isinstance(value, dict) and current is None:
